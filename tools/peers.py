@@ -40,6 +40,7 @@ worker imports and warms up torch and SB3 before its first clock starts.
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import os
 import sys
@@ -517,6 +518,40 @@ def plot_curves(section: dict, path: str) -> str:
     return path
 
 
+def _cell(value, digits: int = 0) -> str:
+    if value is None:
+        return 'never'
+    return f'{value:.{digits}f}'
+
+
+def markdown(result: dict) -> str:
+    """Tables (GitHub markdown) of a peers section or an ablations result."""
+    rows = [name for name, block in result.items()
+            if isinstance(block, dict) and 'per_seed' in block]
+    lines = ['| method | env steps to 0.85 | to 0.90 | episodes to 0.90 | wall s to 0.90 '
+             '| CPU s to 0.90 | reached 0.90 | final reward | final success | final ACF mN '
+             '| final steps | budget wall s |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for name in rows:
+        b = result[name]
+        lines.append(
+            f"| {name} | {_cell(b['env_steps_to_0.85'])} | {_cell(b['env_steps_to_0.90'])} "
+            f"| {_cell(b['episodes_to_0.90'])} | {_cell(b['wall_s_to_0.90'], 2)} "
+            f"| {_cell(b['cpu_s_to_0.90'], 2)} | {b['reached_0.90']}/{b['num_seeds']} "
+            f"| {b['mean_reward']:.3f} | {b['success_rate']:.2f} | {b['acf_mean_mN']:.2f} "
+            f"| {b['steps_mean']:.1f} | {b['train_s_budget']:.1f} |")
+    lines += ['', '| method | per seed: env steps to 0.90 | wall s to 0.90 | episodes to 0.90 '
+              '| final reward |', '|---|---|---|---|---|']
+    for name in rows:
+        b = result[name]
+        lines.append(
+            f"| {name} | {', '.join(_cell(v) for v in b['per_seed']['env_steps_to_0.90'])} "
+            f"| {', '.join(_cell(v, 2) for v in b['per_seed']['wall_s_to_0.90'])} "
+            f"| {', '.join(_cell(v) for v in b['per_seed']['episodes_to_0.90'])} "
+            f"| {', '.join(format(s['final']['mean_reward'], '.3f') for s in b['seeds'])} |")
+    return '\n'.join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seeds', type=int, default=DEFAULT_SEEDS)
@@ -532,7 +567,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--quick', action='store_true', help='tiny budget (smoke test)')
     parser.add_argument('--out', default=None, help='write the result to this JSON file')
     parser.add_argument('--figure', default=None, help='learning-curve PNG (peers)')
+    parser.add_argument('--report', default=None, metavar='JSON[:KEY]',
+                        help="print markdown tables of a stored result and exit "
+                             "(e.g. results/bench.json:peers)")
     args = parser.parse_args(argv)
+    if args.report:
+        path, _, key = args.report.partition(':')
+        try:
+            with open(path, encoding='utf-8') as stream:
+                data = json.load(stream)
+            print(markdown(data[key] if key else data))
+        except (OSError, ValueError, KeyError) as err:
+            print(f'ERROR: cannot report {args.report}: {err!r}', file=sys.stderr)
+            return 1
+        return 0
     if args.quick:
         args.seeds, args.budget, args.every = 2, 128, 64
     try:

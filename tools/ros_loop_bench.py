@@ -59,7 +59,7 @@ def bench_ros_loop(quick: bool = False) -> dict:
     log = open(tmp / 'graph.log', 'w', encoding='utf-8')
     try:
         with Graph(specs, output=log):
-            client = init_client('ros_loop_bench')
+            client = init_client('ros_loop_bench', wrench=False)    # pose only: no 2 kHz load
             try:
                 client.wait_ready(30.0)
                 client.reset_episode(0, timeout_s=20.0)

@@ -11,6 +11,7 @@ reconnects with backoff and exits non-zero after ``max_reconnect_s``.
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 
@@ -172,6 +173,7 @@ def main(args=None) -> int:
     executor = SingleThreadedExecutor()
     try:
         node = ForceSensorNode()
+        gc.freeze()          # start-up objects out of the collector's way (step latency)
         executor.add_node(node)
         while rclpy.ok() and node.fatal is None:
             executor.spin_once(timeout_sec=0.1)

@@ -21,6 +21,7 @@ read-only. See ``src/insertion_driver/README.md`` for the table.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import sys
@@ -267,6 +268,7 @@ def main(args=None) -> int:
     helper = threading.Thread(target=_spin_until, args=(services, stop), daemon=True)
     try:
         node = StageDriverNode()
+        gc.freeze()          # start-up objects out of the collector's way (step latency)
         executor.add_node(node)
         services.add_node(node.service_node)
         helper.start()

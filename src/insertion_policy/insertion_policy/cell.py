@@ -31,10 +31,11 @@ class CellError(RuntimeError):
 class CellClient(Node):
     """Spins itself in a background executor; every method blocks with a timeout."""
 
-    def __init__(self, name: str = 'cell_client', control_period_s: float = 0.004) -> None:
+    def __init__(self, name: str = 'cell_client', control_period_s: float = 0.004,
+                 wrench: bool = True) -> None:
         super().__init__(name)
         self.control_period_s = control_period_s
-        self.feed = SensorFeed(f'{name}_sensors', context=self.context)
+        self.feed = SensorFeed(f'{name}_sensors', context=self.context, wrench=wrench)
         self.cmd = self.create_publisher(Twist, '/manipulator/cmd_vel', 10)
         self.reset_client = self.create_client(ResetEpisode, '/sim/reset_episode')
         self.select_client = self.create_client(SelectSkill, '/select_skill')
@@ -60,9 +61,12 @@ class CellClient(Node):
         return np.concatenate([force, self.feed.pose.value[2:3]]), stamp
 
     def wait_ready(self, timeout_s: float = 20.0) -> None:
-        """Block until the wrench stream and the stage pose are both being received (DDS
-        discovery of a new node takes a few seconds)."""
-        for stream, what in ((self.feed.wrench, 'the wrench'), (self.feed.pose, 'the pose')):
+        """Block until the stage pose (and the wrench stream, if subscribed) are being
+        received (DDS discovery of a new node takes a few seconds)."""
+        streams = [(self.feed.pose, 'the pose')]
+        if self.feed.has_wrench:
+            streams.append((self.feed.wrench, 'the wrench'))
+        for stream, what in streams:
             if stream.wait_newer(-1, timeout_s) is None:
                 raise CellError(f'{what} topic is not being received')
 

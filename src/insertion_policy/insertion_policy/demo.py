@@ -177,6 +177,7 @@ def command(episodes: int, pool: str, bag: str, out: str, train_episodes: int, s
             demo = record_demonstration(client, bag_dir, seed, log)
             _say(f'  {demo["steps"]} steps, {demo["outcome"]}')
 
+            client.feed.stop_wrench()            # the policy node needs the CPU now
             _say('[3/5] calibrating J_F from the bag (eq. 3)')
             from_bag = calibrate_from_bag(bag_dir)
             calibration = from_bag.calibration

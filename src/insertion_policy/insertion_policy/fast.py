@@ -3,27 +3,46 @@
 What stays the paper's (trainer.py): the expert a_e = -alpha J_F f, dz 75 um (eq. 5) from the
 J_F of one scripted demonstration (eq. 3); the executed action a = clip(a_e + mu(s) + noise)
 (eq. 6, 15) with the refinement mu(s) in +-0.3 laterally, +-0.5 on dz (``refine_scale``); the
-reward (eq. 12-14); the actor network (networks.Actor, so the skill artifact and the numpy
+reward (eq. 12-14); the actor network (networks.Actor: the skill artifact and the numpy
 policy are unchanged); the critic's shape (networks.Critic); the training starts (random
-pose errors and depth, the start-force rule); failures stored as absorbing, successes not.
+pose errors and depth 0-2 mm, the start-force rule); failures stored as absorbing.
 
-What is new (each ingredient's measured effect: docs/BENCHMARKS.md, ``tools/peers.py
---ablations``):
+What is new, and what each part does (``python tools/peers.py --ablations``: each taken
+back alone, 5 seeds, median environment steps until the greedy policy first scores a mean
+reward >= 0.90 with success 1.0 on the stored test set; ours_fast itself: 96 steps, final
+reward 0.943 after 1024; docs/BENCHMARKS.md has the table, the CPU seconds and the finals):
 
-- experience from ``num_envs`` simulator instances stepped together (one batched
-  ``PegInHoleSim``, a numpy loop over time only; finished environments are reset in place
-  with ``reset(states, mask)``);
-- ``updates_per_step`` gradient updates per batched step (update-to-data ratio
-  updates_per_step / num_envs), a replay memory that keeps the whole run, larger minibatches;
-- TD3's twin critics (min in the target) and target policy smoothing (``critics``, an
-  ensemble evaluated with batched matrix products; > 2 with ``critic_subset`` is REDQ);
-  LayerNorm in the critics;
-- a shorter discount (gamma 0.9, reward scale 1 - gamma), Polyak targets every update;
-- the first transitions explore with a refinement drawn uniformly in its range;
-- point-mirror augmentation: a round peg in a round hole is symmetric under a half turn
-  about the hole axis, so each sampled transition is mirrored with probability 1/2
-  (fx, fy and the lateral refinement negated; the reward depends on |f| and dz only). Exact
-  for any J_F (the half turn commutes with every frame) as long as the sensor bias is zero.
+- ``num_envs`` = 16 simulator instances stepped together (one batched ``PegInHoleSim``, a
+  numpy loop over time only; finished ones reset in place with ``reset(states, mask)``).
+  One environment with the same update-to-data ratio: 208 steps, twice the CPU seconds
+  (the data of 16 different insertions at once fit a better critic per update).
+- ``updates_per_step`` = 128 gradient updates per batched step (8 per transition) while the
+  memory holds <= ``late_after`` = 512 transitions, then 16 (1 per transition). UTD 1 from
+  the start: 256 steps, but a third of the CPU seconds (the one trade-off here: samples
+  against compute). Keeping UTD 8 after 512 changes nothing but doubles a run's cost.
+- An ensemble of ``critics`` = 5 of the paper's critic (batched matrix products, so five
+  cost little more than one), the target the minimum over a random pair (REDQ, Chen et al.
+  2021), target policy smoothing (TD3), the actor on the ensemble mean, no policy delay.
+  TD3's pair: 144 steps and two slow seeds; one critic: 112 steps, one weak final; TD3's
+  delayed actor (policy_delay 2): 144.
+- LayerNorm in the critics' hidden layers: without, two of five seeds collapse to a
+  negative reward (3/5 reach 0.90). The largest single effect on stability.
+- Point-mirror augmentation: a round peg in a round hole is symmetric under a half turn
+  about the hole axis, so each sampled transition is mirrored with probability 1/2 (fx, fy
+  and the lateral refinement negated; the reward depends on |f| and dz only). Exact for any
+  J_F (the half turn commutes with every frame) while the sensor bias is zero. Without:
+  176 steps, one seed collapses. It keeps the actor from drifting into a constant lateral
+  bias, the early failure mode of every variant.
+- gamma 0.9 (reward scale 1 - gamma) instead of Table 1's 0.99: with 0.99 the first 0.90
+  comes as early, but four of five finals decay (median 0.69).
+- Successes stored as absorbing states that keep paying the last step's reward (target
+  R / (1 - gamma)): finishing is worth as much as going on at the same reward. Algorithm 1
+  stores none; then the memory lacks every large step that ends on the bottom, and one seed
+  in five learns to stall near the bottom (final 0.61).
+- The first 32 transitions explore with a refinement uniform in its range (without: 144).
+- Minibatches of 128 (Table 1: 32; equal at 5 seeds, one of 8 collapsed at 64), Adam at
+  2e-3 (1e-3: 128 steps), Polyak targets every update (tau 0.005), a memory that keeps the
+  run (Table 1's 200 changes nothing this early: fewer than 200 transitions exist).
 
 Seeded and deterministic (the same seed, the same weights), torch single-threaded.
 ``train_fast`` returns a ``trainer.TrainResult`` whose skill deploys like the paper's.
@@ -238,15 +257,18 @@ class EnsembleCritic(torch.nn.Module):
         self.register_buffer('obs_scale', torch.as_tensor(obs_scale, dtype=torch.float32))
         self.k = k
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor,
-                frozen: bool = False) -> torch.Tensor:
-        """Q of every critic, (K, batch). ``frozen``: the weights as constants (gradients
-        reach the inputs only: the actor's loss through Q(s, mu(s)))."""
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, frozen: bool = False,
+                members: torch.Tensor | None = None) -> torch.Tensor:
+        """Q of every critic (or of ``members``), (K, batch). ``frozen``: the weights as
+        constants (gradients reach the inputs only: the actor's loss through Q(s, mu(s)))."""
         w = [p.detach() if frozen else p for p in (
             self.w_state, self.b_state, self.w_action, self.b_action,
             self.w_hidden, self.b_hidden, self.w_value, self.b_value)]
-        x = (obs / self.obs_scale).expand(self.k, *obs.shape)
-        a = action.expand(self.k, *action.shape)
+        if members is not None:
+            w = [p[members] for p in w]
+        k = len(w[0])
+        x = (obs / self.obs_scale).expand(k, *obs.shape)
+        a = action.expand(k, *action.shape)
         fused = torch.baddbmm(w[1], x, w[0]) + torch.baddbmm(w[3], a, w[2])
         hidden = torch.baddbmm(w[5], torch.relu(self._norm(fused)), w[4])
         return torch.baddbmm(w[7], torch.relu(self._norm(hidden)), w[6]).squeeze(-1)
@@ -277,13 +299,13 @@ class ResidualTD3:
         self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critic.parameters())
         self._online = self._actor_params + self._critic_params
-        # One Adam for both (two parameter groups), multi-tensor ('foreach'): the same
-        # arithmetic as two optimizers, a fraction of the Python overhead.
+        # One Adam for both (two parameter groups), the fused kernel: the arithmetic of two
+        # optimizers at a fraction of the Python overhead (this update is overhead-bound).
         self.optim = torch.optim.Adam(
             [{'params': self._critic_params},
              {'params': self._actor_params,
               'lr': config.actor_learning_rate or config.learning_rate}],
-            lr=config.learning_rate, foreach=True)
+            lr=config.learning_rate, fused=True)
         self._targets = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         self.buffer = BatchReplay(config.buffer_size, rng)
         self.generator = generator
@@ -304,10 +326,11 @@ class ResidualTD3:
                                                          cfg.target_noise_clip)
                 next_action = torch.max(torch.min(next_action + noise * self.scale,
                                                   self.scale), -self.scale)
-            next_q = self.critic_target(next_obs, next_action)
+            members = None
             if cfg.critic_subset < cfg.critics:                  # REDQ: a random subset
-                subset = torch.randperm(cfg.critics, generator=self.generator)
-                next_q = next_q[subset[:cfg.critic_subset]]
+                members = torch.randperm(cfg.critics, generator=self.generator)
+                members = members[:cfg.critic_subset]
+            next_q = self.critic_target(next_obs, next_action, members=members)
             target = cfg.reward_scale * r + cfg.gamma * (1.0 - done) * next_q.min(0).values
         critic_loss = torch.mean((target - self.critic(obs, action)) ** 2) * cfg.critics  # eq. 7
         self.updates += 1

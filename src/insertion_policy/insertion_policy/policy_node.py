@@ -26,6 +26,7 @@ move was executed, decide, publish the Twist, wait for the pose stamped after th
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -320,6 +321,7 @@ def main(args=None) -> int:
     node = None
     try:
         node = PolicyNode()
+        gc.freeze()          # start-up objects out of the collector's way (step latency)
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()

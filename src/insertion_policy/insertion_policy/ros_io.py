@@ -53,13 +53,15 @@ def stamp_ns(header) -> int:
 class SensorFeed:
     """``/ft_sensor/wrench`` (mN) and ``/manipulator/pose`` (um) on their own node/thread."""
 
-    def __init__(self, name: str, context=None) -> None:
+    def __init__(self, name: str, context=None, wrench: bool = True) -> None:
         self.node = Node(name, context=context)
         self.wrench = Latest()
         self.pose = Latest()
         self.nonfinite_ns = -1             # receipt time of the last non-finite wrench
-        self.node.create_subscription(WrenchStamped, '/ft_sensor/wrench', self._on_wrench,
-                                      qos_profile_sensor_data)
+        self._wrench_sub = None
+        if wrench:
+            self._wrench_sub = self.node.create_subscription(
+                WrenchStamped, '/ft_sensor/wrench', self._on_wrench, qos_profile_sensor_data)
         self.node.create_subscription(PoseStamped, '/manipulator/pose', self._on_pose, 10)
         self._executor = EventsExecutor(context=context)
         self._executor.add_node(self.node)
@@ -86,6 +88,18 @@ class SensorFeed:
     def _on_pose(self, msg: PoseStamped) -> None:
         p = msg.pose.position
         self.pose.put(np.array([p.x, p.y, p.z]) * 1e6, stamp_ns(msg.header))
+
+    @property
+    def has_wrench(self) -> bool:
+        """Whether the wrench topic is subscribed (``wrench=True`` and not stopped)."""
+        return self._wrench_sub is not None
+
+    def stop_wrench(self) -> None:
+        """Unsubscribe from the 2 kHz wrench (an orchestrator that no longer needs it should
+        not take CPU from the control loop)."""
+        if self._wrench_sub is not None:
+            self.node.destroy_subscription(self._wrench_sub)
+            self._wrench_sub = None
 
     def close(self) -> None:
         self._running = False

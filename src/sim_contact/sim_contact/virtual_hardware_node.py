@@ -28,6 +28,7 @@ the parameters).
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 
 import rclpy
@@ -115,6 +116,7 @@ def main(args=None) -> int:
     node = None
     try:
         node = VirtualHardwareNode(overrides)
+        gc.freeze()          # start-up objects out of the collector's way (step latency)
         rclpy.spin(node)
     except SimError as err:
         print(f'ERROR: {err}', file=sys.stderr)
