@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import tempfile
 import threading
 import time
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import WrenchStamped
+
 from insertion_policy.launcher import Graph, load_graph, resolve_config
 from insertion_policy.skill import Skill
 from skill_pool_srv.store import Store

@@ -12,7 +12,6 @@ import time
 import numpy as np
 import pytest
 import rclpy
-
 from test_cell_graph import J_FA, Cell
 
 pytestmark = pytest.mark.graph

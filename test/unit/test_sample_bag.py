@@ -4,6 +4,7 @@ mcap + mcap_ros2, and one-shot calibration from it recovers the simulator's J_F.
 from pathlib import Path
 
 import numpy as np
+
 from insertion_policy.bag_calibration import calibrate_from_bag
 from insertion_policy.bagio import BagReader
 from insertion_policy.calibration import relative_error
