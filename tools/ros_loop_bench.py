@@ -9,7 +9,9 @@ each) through ``/insert`` and reports
 - ``latency_p50_ms`` / ``latency_p99_ms``: per step, the wrench the decision used received by
   the policy -> the move executed on the serial link (the stage's ready time, the pose
   stamp), over all steps;
-- ``rate_sweep``: achieved steps/s against the requested ``rate_hz`` of the policy node.
+- ``rate_sweep``: achieved steps/s against the requested ``rate_hz`` of the policy node;
+- ``idle_cpu_pct`` / ``loop_cpu_ms_per_step``: each node's CPU share with the cell idle
+  (the force stream alone) and its CPU milliseconds per policy step during the episodes.
 
     python tools/ros_loop_bench.py [--quick]
 """
@@ -28,6 +30,20 @@ from pathlib import Path
 import numpy as np
 
 RATES = (50.0, 100.0, 200.0, 0.0)         # 0: as fast as the cell allows
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux /proc); 0.0 once it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+            fields = stream.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _cpu_all(graph) -> dict[str, float]:
+    return {name: _cpu_s(process.pid) for name, process in graph.processes.items()}
 
 
 def _expert_skill():
@@ -58,12 +74,17 @@ def bench_ros_loop(quick: bool = False) -> dict:
     rclpy.init()
     log = open(tmp / 'graph.log', 'w', encoding='utf-8')
     try:
-        with Graph(specs, output=log):
-            client = init_client('ros_loop_bench', wrench=False)    # pose only: no 2 kHz load
+        with Graph(specs, output=log) as graph:
+            client = init_client('ros_loop_bench', wrench=False)    # pose only: not the 1 kHz load
             try:
                 client.wait_ready(30.0)
                 client.reset_episode(0, timeout_s=20.0)
                 client.set_policy_skill(str(skill_dir))
+                idle_s = 1.0 if quick else 3.0
+                before = _cpu_all(graph)
+                time.sleep(idle_s)
+                idle = {k: 100.0 * (v - before[k]) / idle_s for k, v in _cpu_all(graph).items()}
+                before = _cpu_all(graph)
                 latencies, rates = [], []
                 for i in range(episodes):
                     client.reset_episode(i)
@@ -73,12 +94,18 @@ def bench_ros_loop(quick: bool = False) -> dict:
                     print(f'  episode {i}: {result.steps} steps, {result.steps_per_s:.0f} '
                           f'steps/s, {result.outcome}', flush=True)
                 latency = np.asarray(latencies)
+                per_step = {k: 1e3 * (v - before[k]) / len(latency)
+                            for k, v in _cpu_all(graph).items()}
                 results = {
                     'steps_per_s': float(np.median(rates)),
                     'latency_p50_ms': float(np.percentile(latency, 50)),
                     'latency_p99_ms': float(np.percentile(latency, 99)),
                     'latency_max_ms': float(latency.max()),
                     'steps': int(len(latency)), 'episodes': episodes,
+                    'stream_rate_hz': float(specs_value(specs, 'virtual_hardware',
+                                                        'stream_rate_hz')),
+                    'idle_cpu_pct': {k: round(v, 1) for k, v in idle.items()},
+                    'loop_cpu_ms_per_step': {k: round(v, 3) for k, v in per_step.items()},
                 }
                 sweep = {}
                 for rate in RATES if not quick else (100.0, 0.0):
@@ -100,7 +127,14 @@ def bench_ros_loop(quick: bool = False) -> dict:
     print(f'  ros_loop: {results["steps_per_s"]:.0f} steps/s, latency p50 '
           f'{results["latency_p50_ms"]:.2f} ms, p99 {results["latency_p99_ms"]:.2f} ms '
           f'over {results["steps"]} steps')
+    print(f'  CPU with the cell idle (% of a core): {results["idle_cpu_pct"]}')
+    print(f'  CPU per policy step (ms): {results["loop_cpu_ms_per_step"]}')
     return results
+
+
+def specs_value(specs, node: str, key: str):
+    """A node's parameter override in the loaded graph."""
+    return next(s for s in specs if s.name == node).overrides[key]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,6 +19,7 @@ import rclpy
 import serial
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -181,6 +182,10 @@ def main(args=None) -> int:
             code = 1
     except ConfigError as err:
         print(f'ERROR: {err}', file=sys.stderr)
+        code = 2
+    except InvalidParameterTypeException as err:
+        print(f'ERROR: bad parameter: {err} (a double needs a decimal point: 1000.0)',
+              file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

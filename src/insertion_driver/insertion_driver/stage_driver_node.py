@@ -8,11 +8,14 @@ quaternion, stamp = time since which the stage is at that pose, see ``stage_link
 in (the driver's own view of the force, for its safety gate). Service ``/manipulator/retract``
 (std_srvs/Trigger): Z back by ``retract_um``, answered when done.
 
-Executors: the node (1 kHz wrench subscription, commands, timers, parameters) spins on
-rclpy's EventsExecutor (about a third of the CPU of the SingleThreadedExecutor at 1 kHz, measured
-here); the retraction service, whose callback waits for the worker, lives on a helper node
+Executors: the node (commands, timers, parameters) spins on rclpy's EventsExecutor; the
+retraction service, whose callback waits for the worker, lives on a helper node
 ``stage_driver_services`` with its own SingleThreadedExecutor thread, so that wait never stalls
-the wrench subscription.
+the commands. The 1 kHz wrench is not delivered to a callback: the gate needs only the newest
+sample, so it sits on a node no executor spins (``stage_driver_wrench``, history depth 1)
+and the worker takes it when it checks a move (``WrenchTap``). A callback per sample cost
+this process a fifth of a core and, worse, held the GIL against the worker's serial
+transactions on the critical path of every step.
 
 Parameters are declared once with defaults; the limits and the safety gate can be changed at
 run time (validated, a bad value is rejected with the reason); the port settings are
@@ -26,15 +29,17 @@ import json
 import math
 import sys
 import threading
+import time
 
 import rclpy
 import serial
 from geometry_msgs.msg import PoseStamped, Twist, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -136,7 +141,9 @@ class StageDriverNode(Node):
         self._frame_id = v['frame_id']
         self._um_per_pulse = float(v['um_per_pulse'])
         link = StageLink(open_port, move_timeout_s=float(v['move_timeout_s']))
-        self.worker = StageWorker(link, config, self._now_ns, self._on_pose, self._log)
+        self.wrench_tap = WrenchTap(Node('stage_driver_wrench', context=self.context))
+        self.worker = StageWorker(link, config, self._now_ns, self._on_pose, self._log,
+                                  wrench_source=self.wrench_tap.take)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._pose_pubs = {
@@ -146,8 +153,6 @@ class StageDriverNode(Node):
         self._stats_pub = self.create_publisher(String, '~/stats', 10)
         self.create_subscription(Twist, '/manipulator/cmd_vel', self._on_manipulator, 10)
         self.create_subscription(Twist, '/platform/cmd_vel', self._on_platform, 10)
-        self.create_subscription(WrenchStamped, '/ft_sensor/wrench', self._on_wrench,
-                                 qos_profile_sensor_data)
         self.service_node = Node('stage_driver_services', context=self.context)
         self.service_node.create_service(Trigger, '/manipulator/retract', self._on_retract)
         self._stats_period = float(v['stats_period_s'])
@@ -203,10 +208,6 @@ class StageDriverNode(Node):
                                      msg.linear.z, self._period)
         self.worker.submit_platform(rotation, dz)
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        f = msg.wrench.force
-        self.worker.update_wrench(f.x * 1e3, f.y * 1e3, f.z * 1e3)
-
     def _on_retract(self, request: Trigger.Request, response: Trigger.Response):
         future = self.worker.request_retract()
         try:
@@ -247,7 +248,33 @@ class StageDriverNode(Node):
     def destroy_node(self) -> None:
         self.worker.stop()
         self.service_node.destroy_node()
+        self.wrench_tap.node.destroy_node()
         super().destroy_node()
+
+
+class WrenchTap:
+    """``/ft_sensor/wrench`` on a node that no executor spins: DDS keeps the newest sample
+    (best effort, depth 1) and ``take`` reads it on demand from the one thread that calls it."""
+
+    QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self._sub = node.create_subscription(WrenchStamped, '/ft_sensor/wrench',
+                                             lambda msg: None, self.QOS)
+
+    def take(self) -> tuple[float, float, float, float] | None:
+        """(fx, fy, fz mN, receipt time on the monotonic clock) of a sample not taken
+        before, or None."""
+        with self._sub.handle:
+            got = self._sub.handle.take_message(self._sub.msg_type, self._sub.raw)
+        if got is None:
+            return None
+        msg, info = got
+        age_s = max(0.0, (time.time_ns() - info['received_timestamp']) * 1e-9)
+        f = msg.wrench.force
+        return f.x * 1e3, f.y * 1e3, f.z * 1e3, time.monotonic() - age_s
 
 
 def _spin_until(executor, stop: threading.Event) -> None:
@@ -278,6 +305,10 @@ def main(args=None) -> int:
             code = 1
     except ConfigError as err:
         print(f'ERROR: {err}', file=sys.stderr)
+        code = 2
+    except InvalidParameterTypeException as err:
+        print(f'ERROR: bad parameter: {err} (a double needs a decimal point: 1000.0)',
+              file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

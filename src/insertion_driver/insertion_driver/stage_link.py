@@ -239,8 +239,13 @@ class StageWorker:
     def __init__(self, link: StageLink, config: WorkerConfig,
                  clock_ns: Callable[[], int],
                  on_pose: Callable[[str, tuple[int, ...], int], None],
-                 log: Callable[[str, str], None] | None = None) -> None:
+                 log: Callable[[str, str], None] | None = None,
+                 wrench_source: Callable[[], tuple[float, float, float, float] | None]
+                 | None = None) -> None:
         self._link = link
+        # Pulled by the worker before each gate check: the newest (fx, fy, fz mN, monotonic
+        # receipt time) not yet seen, or None (``update_wrench`` pushes instead).
+        self._wrench_source = wrench_source
         self._config = config
         self._clock_ns = clock_ns
         self._on_pose = on_pose
@@ -410,6 +415,10 @@ class StageWorker:
 
     def _gate(self) -> str | None:
         """Why motion is refused now, or None."""
+        if self._wrench_source is not None:
+            newest = self._wrench_source()
+            if newest is not None:
+                self._wrench = newest
         wrench = self._wrench
         config = self._config
         if wrench is None or time.monotonic() - wrench[3] > config.wrench_timeout_s:

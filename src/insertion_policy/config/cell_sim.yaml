@@ -13,7 +13,9 @@ variables:
   # A stale wrench stops the policy and the driver. 0.25 s, not the shipped 0.1 s: this
   # simulation shares 2 cores with its physics; on a real cell keep 0.1 s or less.
   wrench_timeout_s: '0.25'
-  stream_rate_hz: '2000.0'          # force-sensor frames per second
+  # Force-sensor frames per second. 1 kHz, not more: the stream alone costs four processes
+  # 0.7 of a core here at 1 kHz and 1.2 at 2 kHz (ros_loop.idle_cpu_pct of make bench).
+  stream_rate_hz: '1000.0'
 nodes:
   - name: virtual_hardware
     package: sim_contact

@@ -38,6 +38,7 @@ from geometry_msgs.msg import Twist
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -48,7 +49,7 @@ from insertion_interfaces.msg import InsertionStatus
 from insertion_interfaces.srv import SelectSkill
 from insertion_policy.episode import InsertionEpisode, Limits
 from insertion_policy.expert import Expert
-from insertion_policy.ros_io import SensorFeed
+from insertion_policy.ros_io import SensorFeed, WrenchTap
 from insertion_policy.skill import SkillError, load_skill
 
 PARAMETERS = {
@@ -78,9 +79,12 @@ class PolicyNode(Node):
         self.policy = None
         self.skill_id = ''
         self._running = threading.Lock()
-        # The 1 kHz wrench and the pose arrive on a node of their own (ros_io).
-        self.feed = SensorFeed(f'{self.get_name()}_sensors', context=self.context)
-        self.wrench, self.pose = self.feed.wrench, self.feed.pose
+        # The pose arrives on a node of its own, the 1 kHz wrench is taken by the control
+        # thread when it needs it (ros_io).
+        self.feed = SensorFeed(f'{self.get_name()}_sensors', context=self.context,
+                               wrench=False)
+        self.wrench = WrenchTap(f'{self.get_name()}_wrench', context=self.context)
+        self.pose = self.feed.pose
         self.cmd = self.create_publisher(Twist, '/manipulator/cmd_vel', 10)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.status_pub = self.create_publisher(InsertionStatus, '/insertion/status', latched)
@@ -170,6 +174,7 @@ class PolicyNode(Node):
 
     def destroy_node(self) -> None:
         self.feed.close()
+        self.wrench.close()
         super().destroy_node()
 
     def _publish_status(self, state: str, message: str = '', step: int = 0,
@@ -221,15 +226,26 @@ class PolicyNode(Node):
                                               pose_ns + settle_ns))
         decision = episode.stop('stale_wrench') if obs is None else episode.start(obs)
         period = 1.0 / p['rate_hz'] if p['rate_hz'] > 0 else 0.0
+        # With a requested rate, commands go out on a fixed grid (a late one shortens the
+        # next wait; a cell too slow for the rate restarts the grid). The loop sleeps before
+        # it samples the wrench (the freshest force for the decision), so it wakes early by
+        # what follows the sleep - the wait for a sample and the decision - a running mean.
+        tail_s, woke, due = p['settle_s'], None, None
         while not decision.done:
             if goal_handle.is_cancel_requested:
                 decision = episode.stop('canceled')
                 break
             step_started = time.monotonic()
+            if woke is not None:
+                tail_s += 0.2 * (step_started - woke - tail_s)
+            if period:
+                due = step_started if due is None or step_started > due + period else due
+                due += period                            # the next command's time
             command_ns = time.time_ns()
             self._command(decision.action)
             moved = self.pose.wait_newer(command_ns, p['move_timeout_s'])
-            if self.feed.nonfinite_ns > command_ns:
+            self.wrench.poll()
+            if self.wrench.nonfinite_ns > command_ns:
                 # Any non-finite sample ends the insertion (the driver refuses to move then).
                 decision = episode.stop('invalid_wrench')
                 self.get_logger().error('a non-finite wrench arrived: stopped commanding')
@@ -241,7 +257,8 @@ class PolicyNode(Node):
             pose_ns = moved[1]
             latencies.append((pose_ns - received) / 1e6)
             if period:                                   # the requested rate, at most
-                time.sleep(max(0.0, step_started + period - time.monotonic() - p['settle_s']))
+                time.sleep(max(0.0, due - tail_s - time.monotonic()))
+                woke = time.monotonic()
             obs, received = self._observation(pose_ns + settle_ns)
             if obs is None:
                 decision = episode.stop('stale_wrench')
@@ -327,6 +344,10 @@ def main(args=None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except InvalidParameterTypeException as err:
+        print(f'ERROR: bad parameter: {err} (a double needs a decimal point: 1000.0)',
+              file=sys.stderr)
+        return 2
     finally:
         if node is not None:
             node.destroy_node()

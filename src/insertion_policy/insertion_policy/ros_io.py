@@ -1,10 +1,14 @@
-"""rclpy plumbing shared by ``policy_node`` and the cell client: the newest wrench and pose,
-received on a node of their own.
+"""rclpy plumbing shared by ``policy_node`` and the cell client: the newest wrench and pose.
 
 At 1 kHz the wrench stream is too fast for rclpy's MultiThreadedExecutor (it keeps up with
 a few hundred messages a second here). ``SensorFeed`` subscribes on a separate node spun by
 the EventsExecutor in its own thread (``spin_once`` in a loop, so it stops cleanly), while
 the owning node keeps its own executor for services, actions and timers.
+
+``WrenchTap`` is the cheaper way for a control loop: the subscription sits on a node no
+executor spins and the loop takes the queued samples itself when it needs the force. A
+callback per sample cost the policy process about a fifth of a core at 1 kHz and held the
+GIL against its own control thread; taking them costs a few microseconds each.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 
 class Latest:
@@ -48,6 +52,57 @@ class Latest:
 
 def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+class WrenchTap:
+    """``/ft_sensor/wrench`` (mN) taken on demand, for one thread: every queued sample is
+    seen (for the non-finite check), the newest is kept. ``depth`` samples are held between
+    calls (older ones are dropped by DDS, which only matters when nobody is waiting)."""
+
+    def __init__(self, name: str, context=None, depth: int = 256,
+                 poll_s: float = 0.0001) -> None:
+        self.node = Node(name, context=context)
+        qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._sub = self.node.create_subscription(WrenchStamped, '/ft_sensor/wrench',
+                                                  lambda msg: None, qos)
+        self.poll_s = poll_s
+        self.value = None
+        self.stamp_ns = -1
+        self.received_ns = -1
+        self.nonfinite_ns = -1             # receipt time of the last non-finite sample
+
+    def poll(self) -> int:
+        """Take every queued sample; returns how many."""
+        taken = 0
+        handle, msg_type = self._sub.handle, self._sub.msg_type
+        while True:
+            with handle:
+                got = handle.take_message(msg_type, self._sub.raw)
+            if got is None:
+                return taken
+            msg, info = got
+            taken += 1
+            f = msg.wrench.force
+            force = np.array([f.x, f.y, f.z]) * 1000.0
+            received = info['received_timestamp']
+            if not np.all(np.isfinite(force)):
+                self.nonfinite_ns = received
+            self.value, self.stamp_ns, self.received_ns = force, stamp_ns(msg.header), received
+
+    def wait_newer(self, after_ns: int, timeout_s: float):
+        """(value, stamp_ns, received_ns) of a sample stamped after ``after_ns``, or None."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            if self.stamp_ns > after_ns:
+                return self.value, self.stamp_ns, self.received_ns
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(self.poll_s)
+
+    def close(self) -> None:
+        self.node.destroy_node()
 
 
 class SensorFeed:
@@ -95,7 +150,7 @@ class SensorFeed:
         return self._wrench_sub is not None
 
     def stop_wrench(self) -> None:
-        """Unsubscribe from the 2 kHz wrench (an orchestrator that no longer needs it should
+        """Unsubscribe from the 1 kHz wrench (an orchestrator that no longer needs it should
         not take CPU from the control loop)."""
         if self._wrench_sub is not None:
             self.node.destroy_subscription(self._wrench_sub)

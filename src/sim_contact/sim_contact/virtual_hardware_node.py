@@ -33,6 +33,7 @@ import sys
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -121,6 +122,10 @@ def main(args=None) -> int:
     except SimError as err:
         print(f'ERROR: {err}', file=sys.stderr)
         return 1
+    except InvalidParameterTypeException as err:
+        print(f'ERROR: bad parameter: {err} (a double needs a decimal point: 1000.0)',
+              file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,0 +1,88 @@
+"""The take-on-demand wrench subscriptions (no callback per 1 kHz sample): the policy's
+``ros_io.WrenchTap`` sees every queued sample (a non-finite one among finite ones is not
+missed) and waits for a newer stamp; the driver's ``WrenchTap`` hands its gate the newest
+sample with its real receipt time, so a sample that sat unread in the queue is still stale."""
+
+import math
+import time
+
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+
+from insertion_driver.stage_driver_node import WrenchTap as DriverTap
+from insertion_policy.ros_io import WrenchTap
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def _wrench(fx_n: float, stamp_ns: int) -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    msg.wrench.force.x = fx_n
+    return msg
+
+
+def _connected(publisher, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while publisher.get_subscription_count() == 0:
+        assert time.monotonic() < deadline, 'the tap was not discovered'
+        time.sleep(0.02)
+    time.sleep(0.2)
+
+
+def test_policy_tap_sees_every_sample_and_waits_for_a_newer_one(context):
+    tap = WrenchTap('tap_under_test', context=context)
+    source = Node('fake_sensor', context=context)
+    try:
+        pub = source.create_publisher(WrenchStamped, '/ft_sensor/wrench',
+                                      qos_profile_sensor_data)
+        _connected(pub)
+        assert tap.wait_newer(-1, 0.05) is None            # nothing published yet
+        before = time.time_ns()
+        for i, fx in enumerate([0.001, math.nan, 0.002, 0.003]):
+            pub.publish(_wrench(fx, 1_000 + i))
+        time.sleep(0.2)
+        assert tap.poll() == 4
+        assert tap.nonfinite_ns >= before                  # the NaN in the middle counted
+        value, stamp, received = tap.wait_newer(1_000, 0.5)
+        assert stamp == 1_003 and value[0] == pytest.approx(3.0) and received >= before
+        assert tap.wait_newer(1_003, 0.05) is None         # nothing newer: timeout
+        pub.publish(_wrench(0.004, 1_004))
+        assert tap.wait_newer(1_003, 2.0)[1] == 1_004
+    finally:
+        source.destroy_node()
+        tap.close()
+
+
+def test_driver_tap_keeps_the_newest_with_its_receipt_time(context):
+    node = Node('driver_tap_under_test', context=context)
+    tap = DriverTap(node)
+    source = Node('fake_sensor', context=context)
+    try:
+        pub = source.create_publisher(WrenchStamped, '/ft_sensor/wrench',
+                                      qos_profile_sensor_data)
+        _connected(pub)
+        assert tap.take() is None
+        for fx in (0.010, 0.020, 0.030):
+            pub.publish(_wrench(fx, 1))
+        time.sleep(0.5)                                     # it waits unread in the queue
+        fx, fy, fz, received = tap.take()
+        assert fx == pytest.approx(30.0)                   # depth 1: only the newest
+        assert time.monotonic() - received >= 0.4          # its age is the real one
+        assert tap.take() is None                          # taken once
+    finally:
+        source.destroy_node()
+        node.destroy_node()
