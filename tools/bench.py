@@ -100,7 +100,9 @@ def bench_peers(quick: bool = False) -> dict:
 
     if quick:
         return peers.run_peers(seeds=2, budget=128, every=64)
-    return peers.run_peers(figure=os.path.join(RESULTS_DIR, 'peers_curves.png'))
+    section = peers.run_peers(figure=os.path.join(RESULTS_DIR, 'peers_curves.png'))
+    section['figure'] = 'results/peers_curves.png'      # as the scaling figures: repo-relative
+    return section
 
 
 def bench_scaling(quick: bool = False) -> dict:

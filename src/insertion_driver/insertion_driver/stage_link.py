@@ -579,12 +579,13 @@ class StageWorker:
                 self._stop.wait(backoff)
                 backoff = min(backoff * 2, config.reconnect_max_s)
                 continue
-            if self._positions is not None:
-                self.counters['reconnects'] += 1
+            reconnected = self._positions is not None
             now = self._clock_ns()
             self._set_positions(status.positions)
             self._log('info', f'stage controller connected, positions {list(status.positions)}')
             self._set_link(True)
+            if reconnected:                  # counted once the link is up (no window between)
+                self.counters['reconnects'] += 1
             for group in ('manipulator', 'platform'):
                 self._publish(group, status.positions, now)
             return True
