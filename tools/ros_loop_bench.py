@@ -4,11 +4,15 @@ Starts the simulated cell (every node its own process, real DDS, real pseudo-ter
 an expert-only skill, runs long insertions (a fixed 10 um insertion step: about 400 steps
 each) through ``/insert`` and reports
 
-- ``steps_per_s``: policy steps per second of wall time through the graph (median over the
-  episodes; one step = wrench in, decision, Twist out, serial move executed, pose back);
+- ``steps_per_s``: policy steps per second of wall time through the graph (one step =
+  wrench in, decision, Twist out, serial move executed, pose back);
 - ``latency_p50_ms`` / ``latency_p99_ms``: per step, the wrench the decision used received by
   the policy -> the move executed on the serial link (the stage's ready time, the pose
-  stamp), over all steps;
+  stamp);
+- measured in ``TRIALS`` trials of 4 insertions each on the same graph; a trial's steps/s is
+  the median over its insertions, its percentiles are over its steps; the headline figures
+  are the medians over the trials (this host's CPU speed varies up to 2x from second to
+  second, and a single burst decides the p99 of one trial); every trial is in ``trials``;
 - ``rate_sweep``: achieved steps/s against the requested ``rate_hz`` of the policy node;
 - ``idle_cpu_pct`` / ``loop_cpu_ms_per_step``: each node's CPU share with the cell idle
   (the force stream alone) and its CPU milliseconds per policy step during the episodes.
@@ -30,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 RATES = (50.0, 100.0, 200.0, 0.0)         # 0: as fast as the cell allows
+TRIALS = 3
 
 
 def _cpu_s(pid: int) -> float:
@@ -85,23 +90,39 @@ def bench_ros_loop(quick: bool = False) -> dict:
                 time.sleep(idle_s)
                 idle = {k: 100.0 * (v - before[k]) / idle_s for k, v in _cpu_all(graph).items()}
                 before = _cpu_all(graph)
-                latencies, rates = [], []
-                for i in range(episodes):
-                    client.reset_episode(i)
-                    result = client.insert(fixed_dz_um=dz_um, timeout_s=120.0)
-                    latencies.extend(result.step_latency_ms)
-                    rates.append(result.steps_per_s)
-                    print(f'  episode {i}: {result.steps} steps, {result.steps_per_s:.0f} '
-                          f'steps/s, {result.outcome}', flush=True)
-                latency = np.asarray(latencies)
-                per_step = {k: 1e3 * (v - before[k]) / len(latency)
+                trials, steps = [], 0
+                for trial in range(1 if quick else TRIALS):
+                    latencies, rates = [], []
+                    for i in range(episodes):
+                        client.reset_episode(i)
+                        result = client.insert(fixed_dz_um=dz_um, timeout_s=120.0)
+                        latencies.extend(result.step_latency_ms)
+                        rates.append(result.steps_per_s)
+                    latency = np.asarray(latencies)
+                    steps += len(latency)
+                    trials.append({
+                        'steps_per_s': float(np.median(rates)),
+                        'latency_p50_ms': float(np.percentile(latency, 50)),
+                        'latency_p99_ms': float(np.percentile(latency, 99)),
+                        'latency_max_ms': float(latency.max()),
+                        'episode_steps_per_s': [round(r, 1) for r in rates]})
+                    print(f'  trial {trial}: {trials[-1]["steps_per_s"]:.0f} steps/s '
+                          f'(insertions: {", ".join(f"{r:.0f}" for r in rates)}), latency '
+                          f'p50 {trials[-1]["latency_p50_ms"]:.2f} ms, p99 '
+                          f'{trials[-1]["latency_p99_ms"]:.2f} ms', flush=True)
+                per_step = {k: 1e3 * (v - before[k]) / steps
                             for k, v in _cpu_all(graph).items()}
+
+                def median(key):
+                    return float(np.median([t[key] for t in trials]))
+
                 results = {
-                    'steps_per_s': float(np.median(rates)),
-                    'latency_p50_ms': float(np.percentile(latency, 50)),
-                    'latency_p99_ms': float(np.percentile(latency, 99)),
-                    'latency_max_ms': float(latency.max()),
-                    'steps': int(len(latency)), 'episodes': episodes,
+                    'steps_per_s': median('steps_per_s'),
+                    'latency_p50_ms': median('latency_p50_ms'),
+                    'latency_p99_ms': median('latency_p99_ms'),
+                    'latency_max_ms': float(max(t['latency_max_ms'] for t in trials)),
+                    'steps': steps, 'episodes': episodes * len(trials),
+                    'trials': trials,
                     'stream_rate_hz': float(specs_value(specs, 'virtual_hardware',
                                                         'stream_rate_hz')),
                     'idle_cpu_pct': {k: round(v, 1) for k, v in idle.items()},
@@ -124,9 +145,9 @@ def bench_ros_loop(quick: bool = False) -> dict:
     finally:
         log.close()
         rclpy.try_shutdown()
-    print(f'  ros_loop: {results["steps_per_s"]:.0f} steps/s, latency p50 '
-          f'{results["latency_p50_ms"]:.2f} ms, p99 {results["latency_p99_ms"]:.2f} ms '
-          f'over {results["steps"]} steps')
+    print(f'  ros_loop (median of {len(results["trials"])} trials): '
+          f'{results["steps_per_s"]:.0f} steps/s, latency p50 {results["latency_p50_ms"]:.2f} '
+          f'ms, p99 {results["latency_p99_ms"]:.2f} ms ({results["steps"]} steps in all)')
     print(f'  CPU with the cell idle (% of a core): {results["idle_cpu_pct"]}')
     print(f'  CPU per policy step (ms): {results["loop_cpu_ms_per_step"]}')
     return results
