@@ -11,9 +11,9 @@
   store's cached index) against the pool size, 10 to 10^6; a ``todo`` entry when
   ``skill_pool_srv.select`` cannot be imported;
 - ``ros_loop_rate``: achieved policy steps per second against the requested rate. Owned by
-  the ROS loop benchmark (``tools/ros_loop_bench.py``, section ``ros_loop``): taken from an
-  existing ``scaling.ros_loop_rate`` or ``ros_loop.rate_sweep`` in the results file when
-  there is one, else a ``todo`` entry.
+  the ROS loop benchmark (``tools/ros_loop_bench.py``, section ``ros_loop``): taken from
+  ``ros_loop.rate_sweep`` in the results file (else an existing ``scaling.ros_loop_rate``,
+  else a ``todo`` entry).
 
 Plots: ``scaling_sim.png``, ``scaling_training.png``, ``scaling_selection.png`` and, with
 ROS loop data, ``scaling_ros_loop.png``.
@@ -112,14 +112,14 @@ def bench_selection(grid=POOL_GRID, repeats: int = 20) -> dict:
 
 def ros_loop_rate(existing: dict) -> dict:
     """The ROS loop's achieved rate against the requested one, from results already there."""
+    sweep = existing.get('ros_loop', {}).get('rate_sweep') if isinstance(
+        existing.get('ros_loop'), dict) else None
+    if isinstance(sweep, dict) and sweep:          # the latest ROS loop run wins
+        return {'requested_hz': list(sweep), 'achieved_steps_per_s': list(sweep.values()),
+                'source': 'ros_loop.rate_sweep (tools/ros_loop_bench.py)'}
     current = existing.get('scaling', {}).get('ros_loop_rate')
     if isinstance(current, dict) and 'todo' not in current:
         return current
-    sweep = existing.get('ros_loop', {}).get('rate_sweep') if isinstance(
-        existing.get('ros_loop'), dict) else None
-    if isinstance(sweep, dict) and sweep:
-        return {'requested_hz': list(sweep), 'achieved_steps_per_s': list(sweep.values()),
-                'source': 'ros_loop.rate_sweep (tools/ros_loop_bench.py)'}
     return {'todo': 'owned by the ROS loop benchmark (tools/ros_loop_bench.py); run '
                     '`tools/bench.py --sections ros_loop,scaling` to fill it in'}
 

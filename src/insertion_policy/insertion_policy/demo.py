@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import random
 import shutil
@@ -106,6 +107,9 @@ def record_demonstration(client, bag_dir: Path, seed: int, log) -> dict:
     return {'steps': operator.steps, 'outcome': outcome}
 
 
+MIN_R_SQUARED = 0.9      # a J_F fit worse than this is not used (sample bags: R^2 > 0.98)
+
+
 def ensure_skill(client, jacobian: np.ndarray, pool: Path, train_episodes: int, seed: int,
                  log) -> tuple:
     """/select_skill, training and adding one first when nothing near is stored."""
@@ -122,6 +126,10 @@ def ensure_skill(client, jacobian: np.ndarray, pool: Path, train_episodes: int, 
         result = train(TrainConfig(sim={'jacobian': tuple(jacobian.ravel())},
                                    jacobian=list(jacobian.ravel()), component='demo',
                                    episodes=train_episodes, seed=seed), progress=True)
+        # One skill per calibrated component: the id carries its J_F's fingerprint, so a
+        # pool that already holds a skill for another J_F keeps it.
+        fingerprint = hashlib.sha256(np.round(jacobian, 4).tobytes()).hexdigest()[:8]
+        result.skill.skill_id = f'{result.skill.skill_id}-{fingerprint}'
         staging = Path(tempfile.mkdtemp(prefix='skill_'))
         path = save_skill(result.skill, staging)
         trained = {'skill_id': result.skill.skill_id, 'seconds': time.monotonic() - started,
@@ -187,6 +195,13 @@ def command(episodes: int, pool: str, bag: str, out: str, train_episodes: int, s
             _say(f'  J_F = {np.round(jacobian, 4).tolist()} um/mN from '
                  f'{calibration.samples_used} samples, R^2 {calibration.r_squared:.3f} '
                  f'(simulator: {np.round(truth, 4).tolist()}, error {error:.1%})')
+            if calibration.r_squared < MIN_R_SQUARED:
+                # On a real cell the truth is unknown: the fit's own quality must decide.
+                raise DemoError(
+                    f'the demonstration calibrates J_F poorly (R^2 {calibration.r_squared:.2f}'
+                    f' < {MIN_R_SQUARED} from {calibration.contact_samples} contact samples; '
+                    f'{from_bag.demonstration.stale_states} states were stale: wrench '
+                    f'messages missing from the bag?); record it again')
             if demonstrate_only:
                 _say(f'demonstration recorded to {bag_dir}')
                 return 0

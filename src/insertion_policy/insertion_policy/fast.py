@@ -10,7 +10,9 @@ pose errors and depth 0-2 mm, the start-force rule); failures stored as absorbin
 What is new, and what each part does (``python tools/peers.py --ablations``: each taken
 back alone, 5 seeds, median environment steps until the greedy policy first scores a mean
 reward >= 0.90 with success 1.0 on the stored test set; ours_fast itself: 96 steps, final
-reward 0.943 after 1024; docs/BENCHMARKS.md has the table, the CPU seconds and the finals):
+reward 0.943 after 1024, measured before the switch to the fused Adam, which moves single
+seeds by a batched step (112 in ``make bench``); docs/BENCHMARKS.md has the table, the CPU
+seconds and the finals):
 
 - ``num_envs`` = 16 simulator instances stepped together (one batched ``PegInHoleSim``, a
   numpy loop over time only; finished ones reset in place with ``reset(states, mask)``).

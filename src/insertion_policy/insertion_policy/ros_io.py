@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -128,6 +129,8 @@ class SensorFeed:
         while self._running:
             try:
                 self._executor.spin_once(timeout_sec=0.05)
+            except ExternalShutdownException:      # rclpy shut down under us: stop quietly
+                return
             except Exception:          # shutting down: the context went away
                 if self._running:
                     raise
