@@ -312,7 +312,10 @@ def test_play_keeps_timing_and_remaps(children, tmp_path, listener):
     out, err = player.communicate(timeout=30)
     assert player.returncode == 0, err
     assert 'published 44 messages' in out
-    time.sleep(0.2)
+    deadline = time.monotonic() + 3.0
+    while (len(snapshot()['/replay/wrench']) < len(recorded['/ft_sensor/wrench'])
+           and time.monotonic() < deadline):
+        time.sleep(0.05)
     got = snapshot()
     assert got['/ft_sensor/wrench'] == []                        # remapped away
     assert [d for _, d in got['/replay/wrench']] == recorded['/ft_sensor/wrench']

@@ -91,6 +91,8 @@ class BagPlayerNode(Node):
         return published
 
 
+LINGER_S = 0.3             # after the last message, before the node goes away
+
 def play(config: bag_cli.PlayConfig) -> int:
     """Play a bag; returns the exit code. Bag errors are raised before ROS starts."""
     reader = bagio.BagReader(config.bag)
@@ -117,6 +119,9 @@ def play(config: bag_cli.PlayConfig) -> int:
         if config.wait_for_subscribers_s > 0:
             node.wait_for_subscribers(config.wait_for_subscribers_s, stop)
         published = node.play(config.rate, config.loop, stop)
+        # The last samples may still be in DDS's send path: a process that exits at once
+        # loses them (best effort, volatile). A short linger delivers them.
+        stop.wait(LINGER_S)
     except KeyboardInterrupt:
         published = Counter()
     finally:
