@@ -33,6 +33,7 @@ from insertion_policy import bag_cli, bagio
 from insertion_policy.bag_record_node import message_class, qos_to_rclpy
 
 _MATCH_SETTLE_S = 0.3
+LINGER_S = 0.3             # after the last message, before the node goes away
 
 
 class BagPlayerNode(Node):
@@ -91,7 +92,6 @@ class BagPlayerNode(Node):
         return published
 
 
-LINGER_S = 0.3             # after the last message, before the node goes away
 
 def play(config: bag_cli.PlayConfig) -> int:
     """Play a bag; returns the exit code. Bag errors are raised before ROS starts."""
