@@ -159,6 +159,39 @@ def test_recording_at_1khz_is_complete(children, tmp_path):
     assert all(m[2].header.frame_id == 'ft_sensor' for m in theirs)
 
 
+def test_a_recorder_that_fell_behind_keeps_what_it_received_before_the_stop(children,
+                                                                          tmp_path):
+    """The recorder is frozen (SIGSTOP) for 0.4 s of a 1 kHz stream and stopped (SIGINT) the
+    moment it resumes, with the backlog still queued: the drain writes the backlog, so the
+    bag runs up to the stop without a hole (a loaded CI machine once lost the last 140 ms of
+    a demonstration's forces this way, and its J_F fit with them)."""
+    bag = tmp_path / 'behind'
+    recorder = children.start(bag_cli('record', '-o', bag, '--topics', '/ft_sensor/wrench'))
+    wait_for_line(recorder, 'bag record: recording', 20)
+    publisher = children.start([sys.executable, '-c', PUBLISHER, '1000', '0'])
+    wait_for_line(publisher, 'ready', 30)
+    time.sleep(1.0)
+    recorder.send_signal(signal.SIGSTOP)
+    time.sleep(0.4)
+    recorder.send_signal(signal.SIGCONT)
+    recorder.send_signal(signal.SIGINT)
+    stopped_ns = time.time_ns()
+    out, err = recorder.communicate(timeout=20)
+    publisher.send_signal(signal.SIGINT)
+    wait_for_line(publisher, 'published', 10)
+    assert recorder.returncode == 0, err
+    values, stamps = [], []
+    for _, _, msg in read_with_rosbags(bag):
+        values.append(int(msg.wrench.force.x))
+        stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    span = values[-1] - values[0] + 1
+    print(f'recorded {len(values)} of {span}; last sample {(stopped_ns - stamps[-1]) / 1e6:.0f} '
+          'ms before the stop')
+    assert len(values) >= 0.999 * span
+    assert values == sorted(values)
+    assert stopped_ns - stamps[-1] < 100_000_000       # the frozen 0.4 s is in the bag
+
+
 def test_record_stops_on_sigint_and_after_duration(children, tmp_path):
     """Ctrl-C and --duration both close the bag (metadata written), even an empty one."""
     timed = children.start(bag_cli('record', '-o', tmp_path / 'timed', '--duration', '2',

@@ -451,9 +451,14 @@ J_X = np.array([[-2.0, 0.4], [0.3, -1.6]])      # mN/um: df = J_X d in contact (
 F0 = np.array([35.0, -25.0])                     # mN, the contact force at the start
 
 
-def write_demonstration(ts, path, steps=30, seed=4, with_idle=True, noise_mN=0.05):
+def write_demonstration(ts, path, steps=30, seed=4, with_idle=True, noise_mN=0.05,
+                        command_lag_ns=0, publish_clock_offset_ns=0):
     """A demonstration as the cell would record it: wrench at 1 kHz; every 10 ms a command,
-    executed 2 ms later, its pose published 3 ms after that; idle poses every 50 ms."""
+    executed 2 ms later, its pose published 3 ms after that; idle poses every 50 ms.
+
+    Each message's publish time is its send time (+ ``publish_clock_offset_ns``: a sender on
+    another clock); its log time is the send time, except that commands reach the recorder
+    up to ``command_lag_ns`` late (a recorder that fell behind; uniform, seeded)."""
     rng = np.random.default_rng(seed)
     t = ts.types
     vec, header, time_ = (t['geometry_msgs/msg/Vector3'], t['std_msgs/msg/Header'],
@@ -510,10 +515,14 @@ def write_demonstration(ts, path, steps=30, seed=4, with_idle=True, noise_mN=0.0
             events.append((now + 100, '/manipulator/pose', 'geometry_msgs/msg/PoseStamped',
                            pose_msg(current, done_at.get(tuple(current), 0))))
     events.sort(key=lambda e: e[0])
+    lag_rng = np.random.default_rng(seed + 1)
     with bagio.BagWriter(path) as writer:
         for stamp, topic, msgtype, msg in events:
             writer.add_topic(topic, msgtype)
-            writer.write(topic, ts.serialize_cdr(msg, msgtype), T0 + stamp)
+            lag = int(lag_rng.uniform(0, command_lag_ns)) if topic == '/manipulator/cmd_vel' \
+                else 0
+            writer.write(topic, ts.serialize_cdr(msg, msgtype), T0 + stamp + lag,
+                         T0 + stamp + publish_clock_offset_ns)
     return path
 
 
@@ -534,6 +543,28 @@ def test_calibrate_from_a_demonstration_bag(store, tmp_path):
     assert np.allclose(np.reshape(data['jacobian'], (2, 2)), result.calibration.jacobian)
     assert data['source_bag'] == str(bag.resolve()) and data['jacobian_shape'] == [2, 2]
     assert data['r_squared'] > 0.99 and data['demonstration']['steps'] == 30
+
+
+def test_alignment_uses_send_times_when_the_recorder_fell_behind(store, tmp_path):
+    """Commands that reached a busy recorder up to 4 ms late (some after the pose of their own
+    move): by receive times moves pair with the wrong forces; by send times (the bag's
+    publish times) the fit is as good as on time. Publish times on another clock are not
+    used."""
+    late = write_demonstration(store, tmp_path / 'late', command_lag_ns=4_000_000)
+    result = bag_calibration.calibrate_from_bag(late)
+    assert result.demonstration.clock == 'send'
+    assert result.demonstration.steps == 30 and result.demonstration.stale_states == 0
+    assert relative_error(result.calibration.jacobian, np.linalg.inv(J_X)) < 0.02
+    by_receipt = bag_calibration.calibrate_from_bag(
+        write_demonstration(store, tmp_path / 'late_other_clock', command_lag_ns=4_000_000,
+                            publish_clock_offset_ns=3600 * 10**9))
+    assert by_receipt.demonstration.clock == 'receive'
+    assert relative_error(by_receipt.calibration.jacobian, np.linalg.inv(J_X)) > 0.2
+    on_time = bag_calibration.calibrate_from_bag(
+        write_demonstration(store, tmp_path / 'other_clock',
+                            publish_clock_offset_ns=-3600 * 10**9))
+    assert on_time.demonstration.clock == 'receive'
+    assert relative_error(on_time.calibration.jacobian, np.linalg.inv(J_X)) < 0.02
 
 
 def test_alignment_rule_on_a_small_timeline():

@@ -5,8 +5,12 @@ d = [dx, dy, dz] (um) -- from the bag's ``/ft_sensor/wrench`` (N, x 1000),
 ``/manipulator/pose`` (m, x 1e6; z is the insertion depth) and ``/manipulator/cmd_vel``,
 then calls :func:`insertion_policy.calibration.calibrate`.
 
-Alignment rule (every time is the bag's log time, i.e. when the recorder received the
-message: one clock for all topics):
+Alignment rule. Every time is a message's send time (the bag's publish time, which the
+recorder takes from the middleware's source timestamp) when the bag has send times on the
+recorder's clock (a bag of the cell), else its log time (when the recorder received it). Send
+times keep cause before effect: a recorder that falls behind under load receives a command
+after the pose of the move it caused, so receive times would pair moves with the wrong
+forces (``clock`` in the summary says which was used):
 
 1. A step starts at a command: the first ``/manipulator/cmd_vel`` after the previous step's
    pose; further commands before the next pose belong to the same step.
@@ -58,7 +62,9 @@ WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 N_TO_MN = 1000.0
 M_TO_UM = 1e6
-_NEVER = 2**63           # a time after every log time
+_NEVER = 2**63           # a time after every message time
+SEND_LAG_LIMIT_NS = 10_000_000_000   # send times further behind their receipt: another clock
+_CLOCK_SLACK_NS = 1_000_000          # a send time this far after its receipt is still jitter
 
 
 @dataclass(frozen=True)
@@ -73,11 +79,13 @@ class Demonstration:
     uncommanded_moves: int      # idle poses whose position changed
     skipped_commands: int       # commands without a pose before the next command
     alignment: str              # 'commands' or 'poses' (no command topic in the bag)
+    clock: str = 'receive'      # 'send' (publish times) or 'receive' (log times)
 
     def summary(self) -> dict:
         return {'steps': self.steps, 'stale_states': self.stale_states,
                 'idle_poses': self.idle_poses, 'uncommanded_moves': self.uncommanded_moves,
-                'skipped_commands': self.skipped_commands, 'alignment': self.alignment}
+                'skipped_commands': self.skipped_commands, 'alignment': self.alignment,
+                'clock': self.clock}
 
 
 @dataclass(frozen=True)
@@ -101,11 +109,11 @@ def align(wrench_t: np.ndarray, forces_n: np.ndarray, pose_t: np.ndarray,
     """Align the streams into states and moves (the rule in the module docstring).
 
     Args:
-        wrench_t: (N,) wrench log times, ns (integers).
+        wrench_t: (N,) wrench times (send or log times, one clock for all), ns (integers).
         forces_n: (N, 3) [fx, fy, fz] in N.
-        pose_t: (M,) pose log times, ns.
+        pose_t: (M,) pose times, ns.
         positions_m: (M, 3) [x, y, z] in m.
-        command_t: (C,) command log times in ns, or None for the pose-only fallback.
+        command_t: (C,) command times in ns, or None for the pose-only fallback.
         wrench_stamp, pose_stamp: header stamps (ns) of the same messages, if known.
         settle_ns: with stamps, the state after a move is sampled at least this long after
             the move completed.
@@ -129,7 +137,7 @@ def align(wrench_t: np.ndarray, forces_n: np.ndarray, pose_t: np.ndarray,
         return bisect.bisect_right(w_t, p_t[pose_index])
 
     def last_wrench_before(t_ns: int) -> int:
-        """Index of the last wrench taken before ``t_ns`` (a log time), -1 if none."""
+        """Index of the last wrench taken before ``t_ns`` (a message time), -1 if none."""
         return bisect.bisect_left(w_s if stamps else w_t, t_ns) - 1
 
     def taken_before(w_index: int, t_ns: int) -> bool:
@@ -239,9 +247,14 @@ def demonstration_from_bag(path: str | os.PathLike, *, wrench_topic: str = WRENC
         and topics[command_topic].count > 0
     wanted = [wrench_topic, pose_topic] + ([command_topic] if use_commands else [])
     store = _typestore()
+    messages = list(reader.messages(wanted))
+    # Send times are used when every one was taken on the recorder's clock: at most
+    # SEND_LAG_LIMIT_NS before its receipt and never after it (beyond jitter).
+    lags = [m.log_time_ns - m.publish_time_ns for m in messages]
+    send_clock = bool(lags) and min(lags) > -_CLOCK_SLACK_NS and max(lags) < SEND_LAG_LIMIT_NS
     wrenches, poses, commands = [], [], []
-    for message in reader.messages(wanted):
-        t = message.log_time_ns
+    for message in messages:
+        t = message.publish_time_ns if send_clock else message.log_time_ns
         if message.topic == command_topic:
             commands.append(t)
             continue
@@ -274,6 +287,7 @@ def demonstration_from_bag(path: str | os.PathLike, *, wrench_topic: str = WRENC
                  np.array(commands, dtype=np.int64) if use_commands else None,
                  wrench_stamp=w[:, 4].astype(np.int64) if stamped else None,
                  pose_stamp=p[:, 4].astype(np.int64) if stamped else None)
+    demo = dataclasses.replace(demo, clock='send' if send_clock else 'receive')
     if demo.steps == 0:
         raise BagError(f'{path}: no executed move found ({len(commands)} commands, '
                        f'{len(poses)} poses, aligned by {demo.alignment})')

@@ -7,9 +7,16 @@ Thin node over :class:`insertion_policy.bagio.Recording`:
 - requests the QoS that matches the publishers (:func:`bagio.record_qos`: best effort, deep
   queue for the force sensor; transient local for the latched status when offered so);
 - takes the messages serialized (``raw=True``) with their message info, and hands them to the
-  writer thread of the recording without blocking the executor;
-- stops on Ctrl-C (SIGINT), SIGTERM or after ``--duration``; the bag is closed, metadata.yaml
-  written, and per-topic counts, sequence gaps and queue overflows are reported.
+  writer thread of the recording without blocking the executor. A callback goes on to take
+  every further message already queued on its subscription (up to ``TAKE_BATCH``), so a
+  recorder starved of CPU catches up on the 1 kHz force stream in a few executor turns
+  instead of one turn per message;
+- stops on Ctrl-C (SIGINT), SIGTERM or after ``--duration``. It then drains: it keeps taking
+  until nothing received before the stop has come in for ``DRAIN_QUIET_S`` (at most
+  ``DRAIN_LIMIT_S``), so the bag holds every message received before the stop even when the
+  recorder was behind; messages received after the stop are left out. The bag is closed,
+  metadata.yaml written, and per-topic counts, sequence gaps and queue overflows are
+  reported.
 
 Usage: ``bag record [-o DIR] [--topics T ...] [--all] [--compress zstd] [--duration S]``
 (also ``ros2 run insertion_policy bag_record ...``).
@@ -43,6 +50,9 @@ from insertion_policy import bag_cli, bagio
 # Topics no recording wants with --all (ros2 bag record -a leaves them out too, mostly).
 _HIDDEN = frozenset({'/rosout', '/parameter_events'})
 _SEQUENCE_UNSUPPORTED = 2**63      # rmw reports UINT64_MAX when it has no sequence numbers
+TAKE_BATCH = 1000          # further queued messages one callback takes (1 s of the force stream)
+DRAIN_QUIET_S = 0.2        # the drain ends this long after the last message from before the stop
+DRAIN_LIMIT_S = 5.0        # and after this long in any case
 
 
 def qos_from_rclpy(profile: QoSProfile) -> bagio.Qos:
@@ -104,12 +114,20 @@ class BagRecorderNode(Node):
         self._wanted = None if topics is None else list(dict.fromkeys(topics))
         self._recorded: dict[str, object] = {}
         self._warned: set[str] = set()
+        self._stop_ns: int | None = None        # set by begin_drain()
+        self.last_taken = time.monotonic()      # when a message to record was last taken
+        self.after_stop = 0                     # messages received after the stop, left out
         self.create_timer(poll_period_s, self.poll_graph)
         self.poll_graph()
 
     @property
     def recorded_topics(self) -> list[str]:
         return list(self._recorded)
+
+    def begin_drain(self, stop_ns: int) -> None:
+        """From now on record only messages received up to ``stop_ns`` (system clock)."""
+        self._stop_ns = stop_ns
+        self.last_taken = time.monotonic()
 
     def poll_graph(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -139,19 +157,33 @@ class BagRecorderNode(Node):
         requested = bagio.record_qos(topic, offered)
         self._recording.add_topic(topic, type_name, offered)
         self._recording.set_publisher_count(topic, len(offered))
-        recording = self._recording
-
         def on_message(data: bytes, info: dict) -> None:
-            sequence = info.get('publication_sequence_number')
-            if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
-                sequence = None
-            recording.submit(topic, data, info.get('received_timestamp') or time.time_ns(),
-                             info.get('source_timestamp') or None, sequence)
+            self._keep(topic, data, info)
+            handle = subscription.handle
+            for _ in range(TAKE_BATCH):         # the backlog, without an executor turn each
+                with handle:
+                    got = handle.take_message(cls, True)
+                if got is None:
+                    break
+                self._keep(topic, *got)
 
-        self._recorded[topic] = self.create_subscription(
+        subscription = self.create_subscription(
             cls, topic, on_message, qos_to_rclpy(requested), raw=True)
+        self._recorded[topic] = subscription
         self.get_logger().info(f'recording {topic} [{type_name}] '
                                f'({requested.reliability}, {requested.durability})')
+
+    def _keep(self, topic: str, data: bytes, info: dict) -> None:
+        received = info.get('received_timestamp') or time.time_ns()
+        if self._stop_ns is not None and received > self._stop_ns:
+            self.after_stop += 1
+            return
+        sequence = info.get('publication_sequence_number')
+        if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
+            sequence = None
+        self._recording.submit(topic, data, received, info.get('source_timestamp') or None,
+                               sequence)
+        self.last_taken = time.monotonic()
 
     def _warn_once(self, topic: str, text: str) -> None:
         if topic not in self._warned:
@@ -184,7 +216,7 @@ def record(config: bag_cli.RecordConfig) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = executor = None
+    node = executor = stopped = None
     start = time.monotonic()
     try:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -196,10 +228,15 @@ def record(config: bag_cli.RecordConfig) -> int:
             if config.duration_s is not None and time.monotonic() - start >= config.duration_s:
                 break
             executor.spin_once(timeout_sec=0.05)
+        stopped = drain_start = time.monotonic()
+        node.begin_drain(time.time_ns())
+        while (time.monotonic() - node.last_taken < DRAIN_QUIET_S
+               and time.monotonic() - drain_start < DRAIN_LIMIT_S):
+            executor.spin_once(timeout_sec=0.02)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        elapsed = time.monotonic() - start
+        elapsed = (stopped if stopped is not None else time.monotonic()) - start
         try:
             stats = recording.stop()
         finally:

@@ -52,6 +52,21 @@ class CellClient(Node):
         self.destroy_node()
 
     # -- topics ----------------------------------------------------------------------------
+    def wait_for_subscriber(self, node_name: str, topics, timeout_s: float = 30.0) -> None:
+        """Block until the node ``node_name`` subscribes to every topic in ``topics`` (as the
+        graph shows it), e.g. a recorder before a demonstration starts."""
+        deadline = time.monotonic() + timeout_s
+        missing = list(topics)
+        while missing:
+            missing = [t for t in missing if not any(
+                info.node_name == node_name for info in self.get_subscriptions_info_by_topic(t))]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise CellError(f'{node_name} did not subscribe to {", ".join(missing)} '
+                                f'within {timeout_s} s')
+            time.sleep(0.05)
+
     def observation(self, after_ns: int = -1, timeout_s: float = 3.0) -> tuple[np.ndarray, int]:
         """[fx, fy, fz, pz] (mN, um) from a wrench stamped after ``after_ns``."""
         got = self.feed.wrench.wait_newer(after_ns, timeout_s)

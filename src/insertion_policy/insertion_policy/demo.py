@@ -41,6 +41,10 @@ from insertion_policy.launcher import (
 
 TOPICS = ['/ft_sensor/wrench', '/manipulator/cmd_vel', '/manipulator/pose',
           '/insertion/status']
+NEEDED_TOPICS = TOPICS[:3]       # what calibration reads; the recording must have them
+RECORDER_NODE = 'bag_recorder'
+RECORDER_TIMEOUT_S = 30.0
+RECORDER_SETTLE_S = 0.5
 
 
 class DemoError(RuntimeError):
@@ -68,6 +72,7 @@ def _move_with_retries(client, move, attempts: int = 4) -> np.ndarray:
 
 def record_demonstration(client, bag_dir: Path, seed: int, log) -> dict:
     """Perform the scripted demonstration through the topics while ``bag record`` runs."""
+    from insertion_policy.cell import CellError
     from insertion_policy.demonstrator import ScriptedDemonstrator
 
     state = client.reset_episode(-1, seed=seed)
@@ -81,7 +86,15 @@ def record_demonstration(client, bag_dir: Path, seed: int, log) -> dict:
         [str(resolve_executable('insertion_policy', 'bag')), 'record', '-o', str(bag_dir),
          '--topics', *TOPICS], stdout=log, stderr=subprocess.STDOUT)
     try:
-        time.sleep(3.0)                                 # discovery before the first move
+        # The recorder starts slowly on a loaded machine: wait until it subscribes to every
+        # topic (a recorder that is not ready yet would miss the first moves), then give
+        # DDS a moment to match its readers with the writers.
+        try:
+            client.wait_for_subscriber(RECORDER_NODE, NEEDED_TOPICS,
+                                       timeout_s=RECORDER_TIMEOUT_S)
+        except CellError as err:
+            raise DemoError(f'bag record is not recording: {err}') from None
+        time.sleep(RECORDER_SETTLE_S)
         operator = ScriptedDemonstrator(vision, seed=seed)
         obs, _ = client.observation()
         outcome = 'max_steps'
