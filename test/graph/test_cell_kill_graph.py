@@ -38,7 +38,10 @@ def test_killing_the_force_sensor_stops_motion(ros, tmp_path):
         outcome = {}
 
         def run():
-            outcome['result'] = cell.client.insert(fixed_dz_um=2.0, timeout_s=30.0)
+            try:
+                outcome['result'] = cell.client.insert(fixed_dz_um=2.0, timeout_s=30.0)
+            except Exception as err:        # noqa: BLE001 - reported by the assertion below
+                outcome['error'] = err
 
         thread = threading.Thread(target=run)
         thread.start()
@@ -47,6 +50,7 @@ def test_killing_the_force_sensor_stops_motion(ros, tmp_path):
         killed = time.monotonic()
         thread.join(timeout=10.0)
         assert not thread.is_alive()
+        assert 'error' not in outcome, repr(outcome.get('error'))
         result = outcome['result']
         assert result.outcome == 'stale_wrench'
         assert 5 < result.steps < 1000

@@ -25,16 +25,6 @@ pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
 def port_dir():
     path = Path(tempfile.mkdtemp(prefix='drv'))
     try:

@@ -7,7 +7,6 @@ import math
 import time
 
 import pytest
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -16,16 +15,6 @@ from insertion_driver.stage_driver_node import WrenchTap as DriverTap
 from insertion_policy.ros_io import WrenchTap
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def _wrench(fx_n: float, stamp_ns: int) -> WrenchStamped:

@@ -28,6 +28,37 @@ class CellError(RuntimeError):
     """The cell did not answer or refused."""
 
 
+class LockedActionClient(ActionClient):
+    """An ``ActionClient`` whose requests cannot race their own responses.
+
+    rclpy 7.1.5 (Jazzy, the wheels here) sends a goal, cancel or result request and only then
+    registers its sequence number; when the executor thread takes the response in between,
+    rclpy logs "Ignoring unexpected goal response" and the future never completes
+    (ros2/rclpy#1123, fixed upstream by #1519 in the same way: one lock around sending plus
+    registering, and around taking). Seen here as a goal "not accepted" on a loaded machine.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._request_lock = threading.RLock()
+
+    def send_goal_async(self, *args, **kwargs):
+        with self._request_lock:
+            return super().send_goal_async(*args, **kwargs)
+
+    def _cancel_goal_async(self, goal_handle):
+        with self._request_lock:
+            return super()._cancel_goal_async(goal_handle)
+
+    def _get_result_async(self, goal_handle):
+        with self._request_lock:
+            return super()._get_result_async(goal_handle)
+
+    def take_data(self):
+        with self._request_lock:
+            return super().take_data()
+
+
 class CellClient(Node):
     """Spins itself in a background executor; every method blocks with a timeout."""
 
@@ -40,7 +71,7 @@ class CellClient(Node):
         self.reset_client = self.create_client(ResetEpisode, '/sim/reset_episode')
         self.select_client = self.create_client(SelectSkill, '/select_skill')
         self.policy_params = self.create_client(SetParameters, '/policy/set_parameters')
-        self.insert_client = ActionClient(self, Insert, '/insert')
+        self.insert_client = LockedActionClient(self, Insert, '/insert')
         self._executor = MultiThreadedExecutor(num_threads=2)
         self._executor.add_node(self)
         self._thread = threading.Thread(target=self._executor.spin, daemon=True)

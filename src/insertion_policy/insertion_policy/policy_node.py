@@ -251,8 +251,14 @@ class PolicyNode(Node):
                 self.get_logger().error('a non-finite wrench arrived: stopped commanding')
                 break
             if moved is None:
-                decision = episode.stop('aborted')
-                self.get_logger().error('the stage did not report the move in time')
+                # The driver refuses to move on a stale wrench too; when the stream has gone
+                # quiet here as well, that is the cause to report.
+                stale = self.wrench.received_ns < time.time_ns() - int(
+                    p['wrench_timeout_s'] * 1e9)
+                decision = episode.stop('stale_wrench' if stale else 'aborted')
+                self.get_logger().error(
+                    'the stage did not report the move in time' +
+                    (f' (and no wrench within {p["wrench_timeout_s"]} s)' if stale else ''))
                 break
             pose_ns = moved[1]
             latencies.append((pose_ns - received) / 1e6)
