@@ -157,6 +157,7 @@ class BagRecorderNode(Node):
         requested = bagio.record_qos(topic, offered)
         self._recording.add_topic(topic, type_name, offered)
         self._recording.set_publisher_count(topic, len(offered))
+
         def on_message(data: bytes, info: dict) -> None:
             self._keep(topic, data, info)
             handle = subscription.handle
@@ -192,7 +193,7 @@ class BagRecorderNode(Node):
 
 
 def format_report(path, stats: dict[str, bagio.TopicStats], wanted: Sequence[str] | None,
-                  elapsed_s: float) -> str:
+                  elapsed_s: float, after_stop: int = 0) -> str:
     written = sum(s.written for s in stats.values())
     lines = [f'bag record: {path}: {written} messages in {elapsed_s:.1f} s']
     for topic, s in stats.items():
@@ -204,6 +205,8 @@ def format_report(path, stats: dict[str, bagio.TopicStats], wanted: Sequence[str
             lines.append(f'  {topic}: no publisher seen, not recorded')
     lost = sum(s.overflow + (s.gaps if s.gap_tracking else 0) for s in stats.values())
     lines.append(f'  dropped: {lost}' if lost else '  dropped: none detected')
+    if after_stop:
+        lines.append(f'  {after_stop} messages received after the stop, not recorded')
     return '\n'.join(lines)
 
 
@@ -247,7 +250,8 @@ def record(config: bag_cli.RecordConfig) -> int:
             rclpy.try_shutdown()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    print(format_report(writer.path, stats, config.topics, elapsed), flush=True)
+    print(format_report(writer.path, stats, config.topics, elapsed,
+                        node.after_stop if node is not None else 0), flush=True)
     return 0
 
 

@@ -9,42 +9,43 @@ pose errors and depth 0-2 mm, the start-force rule); failures stored as absorbin
 
 What is new, and what each part does (``python tools/peers.py --ablations``: each taken
 back alone, 5 seeds, median environment steps until the greedy policy first scores a mean
-reward >= 0.90 with success 1.0 on the stored test set; ours_fast itself: 96 steps, final
-reward 0.943 after 1024, measured before the switch to the fused Adam, which moves single
-seeds by a batched step (112 in ``make bench``); docs/BENCHMARKS.md has the table, the CPU
-seconds and the finals):
+reward >= 0.90 with success 1.0 on the stored test set; ours_fast itself: 112 steps, final
+reward 0.945 after 1024; docs/BENCHMARKS.md has the table, the CPU seconds and the
+finals):
 
 - ``num_envs`` = 16 simulator instances stepped together (one batched ``PegInHoleSim``, a
   numpy loop over time only; finished ones reset in place with ``reset(states, mask)``).
-  One environment with the same update-to-data ratio: 208 steps, twice the CPU seconds
+  One environment with the same update-to-data ratio: 160 steps, 1.4x the CPU seconds
   (the data of 16 different insertions at once fit a better critic per update).
 - ``updates_per_step`` = 128 gradient updates per batched step (8 per transition) while the
   memory holds <= ``late_after`` = 512 transitions, then 16 (1 per transition). UTD 1 from
-  the start: 256 steps, but a third of the CPU seconds (the one trade-off here: samples
+  the start: 256 steps, but 40% of the CPU seconds (the one trade-off here: samples
   against compute). Keeping UTD 8 after 512 changes nothing but doubles a run's cost.
 - An ensemble of ``critics`` = 5 of the paper's critic (batched matrix products, so five
   cost little more than one), the target the minimum over a random pair (REDQ, Chen et al.
   2021), target policy smoothing (TD3), the actor on the ensemble mean, no policy delay.
-  TD3's pair: 144 steps and two slow seeds; one critic: 112 steps, one weak final; TD3's
-  delayed actor (policy_delay 2): 144.
+  TD3's pair: 128 steps and one slow seed; one critic: 128 steps, one slow seed; TD3's
+  delayed actor (policy_delay 2): 128, slower on three seeds.
 - LayerNorm in the critics' hidden layers: without, two of five seeds collapse to a
   negative reward (3/5 reach 0.90). The largest single effect on stability.
 - Point-mirror augmentation: a round peg in a round hole is symmetric under a half turn
   about the hole axis, so each sampled transition is mirrored with probability 1/2 (fx, fy
   and the lateral refinement negated; the reward depends on |f| and dz only). Exact for any
   J_F (the half turn commutes with every frame) while the sensor bias is zero. Without:
-  176 steps, one seed collapses. It keeps the actor from drifting into a constant lateral
+  208 steps, one seed collapses. It keeps the actor from drifting into a constant lateral
   bias, the early failure mode of every variant.
 - gamma 0.9 (reward scale 1 - gamma) instead of Table 1's 0.99: with 0.99 the first 0.90
-  comes as early, but four of five finals decay (median 0.69).
+  comes as early, but three of five finals decay (median 0.52).
 - Successes stored as absorbing states that keep paying the last step's reward (target
   R / (1 - gamma)): finishing is worth as much as going on at the same reward. Algorithm 1
-  stores none; then the memory lacks every large step that ends on the bottom, and one seed
-  in five learns to stall near the bottom (final 0.61).
-- The first 32 transitions explore with a refinement uniform in its range (without: 144).
-- Minibatches of 128 (Table 1: 32; equal at 5 seeds, one of 8 collapsed at 64), Adam at
-  2e-3 (1e-3: 128 steps), Polyak targets every update (tau 0.005), a memory that keeps the
-  run (Table 1's 200 changes nothing this early: fewer than 200 transitions exist).
+  stores none; then the memory lacks every large step that ends on the bottom; in one of
+  two ablation runs one seed in five learned to stall near the bottom (final 0.61), in the
+  other none did.
+- The first 32 transitions explore with a refinement uniform in its range (without: 160).
+- Minibatches of 128 (Table 1: 32: 128 steps and less even finals; one of 8 seeds collapsed
+  at 64 in an earlier test), Adam at 2e-3 (1e-3: the same median, one slow seed), Polyak
+  targets every update (tau 0.005), a memory that keeps the run (Table 1's 200 changes
+  nothing this early: fewer than 200 transitions exist).
 
 Seeded and deterministic (the same seed, the same weights), torch single-threaded.
 ``train_fast`` returns a ``trainer.TrainResult`` whose skill deploys like the paper's.
