@@ -15,7 +15,11 @@ each) through ``/insert`` and reports
   second, and a single burst decides the p99 of one trial); every trial is in ``trials``;
 - ``rate_sweep``: achieved steps/s against the requested ``rate_hz`` of the policy node;
 - ``idle_cpu_pct`` / ``loop_cpu_ms_per_step``: each node's CPU share with the cell idle
-  (the force stream alone) and its CPU milliseconds per policy step during the episodes.
+  (the force stream alone) and its CPU milliseconds per policy step during the episodes;
+- ``host_sleep_1ms``: the host itself, before the graph starts: a lone 1 ms ``time.sleep``
+  loop, how often it wakes more than 10 ms / 50 ms late (per second) and the worst wake-up.
+  Pauses of this host, not of the cell, are what the latency maximum and the shortfall of
+  ``rate_sweep`` against the requested rate are made of.
 
     python tools/ros_loop_bench.py [--quick]
 """
@@ -51,6 +55,22 @@ def _cpu_all(graph) -> dict[str, float]:
     return {name: _cpu_s(process.pid) for name, process in graph.processes.items()}
 
 
+def host_sleep_1ms(seconds: float) -> dict:
+    """Wake-up delays of a 1 ms sleep loop in this process, with nothing else running."""
+    delays = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        start = time.monotonic()
+        time.sleep(0.001)
+        delays.append(time.monotonic() - start - 0.001)
+    delays_ms = np.asarray(delays) * 1e3
+    return {'seconds': seconds, 'wakeups': len(delays),
+            'late_p99_ms': round(float(np.percentile(delays_ms, 99)), 3),
+            'late_max_ms': round(float(delays_ms.max()), 1),
+            'over_10ms_per_s': round(float((delays_ms > 10).sum()) / seconds, 2),
+            'over_50ms_per_s': round(float((delays_ms > 50).sum()) / seconds, 2)}
+
+
 def _expert_skill():
     from insertion_policy.skill import Skill
     return Skill(skill_id='bench-expert', component='bench',
@@ -76,6 +96,9 @@ def bench_ros_loop(quick: bool = False) -> dict:
     episodes = 1 if quick else 4
     dz_um = 40.0 if quick else 10.0
     results = {}
+    host = host_sleep_1ms(2.0 if quick else 10.0)
+    print(f'  host: a 1 ms sleep wakes > 10 ms late {host["over_10ms_per_s"]}/s, > 50 ms late '
+          f'{host["over_50ms_per_s"]}/s, at worst {host["late_max_ms"]} ms', flush=True)
     rclpy.init()
     log = open(tmp / 'graph.log', 'w', encoding='utf-8')
     try:
@@ -140,6 +163,7 @@ def bench_ros_loop(quick: bool = False) -> dict:
                     print(f'  requested {rate or "max"}: {result.steps_per_s:.0f} steps/s',
                           flush=True)
                 results['rate_sweep'] = sweep
+                results['host_sleep_1ms'] = host
             finally:
                 client.close()
     finally:
