@@ -71,16 +71,7 @@ class Cell:
 
 
 @pytest.fixture(scope='module')
-def ros():
-    rclpy.init()
-    try:
-        yield
-    finally:
-        rclpy.try_shutdown()
-
-
-@pytest.fixture(scope='module')
-def cell(ros):
+def cell(ros_module):
     tmp = Path(tempfile.mkdtemp(prefix='cell_graph_'))
     cell = Cell(tmp)
     try:

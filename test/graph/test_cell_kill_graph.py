@@ -11,19 +11,9 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from test_cell_graph import J_FA, Cell
 
 pytestmark = pytest.mark.graph
-
-
-@pytest.fixture
-def ros():
-    rclpy.init()
-    try:
-        yield
-    finally:
-        rclpy.try_shutdown()
 
 
 def test_killing_the_force_sensor_stops_motion(ros, tmp_path):

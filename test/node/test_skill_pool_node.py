@@ -21,15 +21,6 @@ B = [-0.2328, -0.0321, -0.0365, 0.5251]
 C = [-0.2304, 0.0237, -0.0001, 0.2584]
 
 
-@pytest.fixture
-def ros():
-    rclpy.init()
-    try:
-        yield
-    finally:
-        rclpy.try_shutdown()
-
-
 class Harness:
     def __init__(self, pool_dir, **params):
         overrides = [Parameter('pool_dir', value=str(pool_dir))]
