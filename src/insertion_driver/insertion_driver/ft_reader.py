@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from insertion_driver.backoff import Backoff
 from insertion_driver.errors import ConfigError
 from insertion_driver.ft_frame import FRAME_LEN, FrameParser, FtFrame
 
@@ -136,25 +137,22 @@ class SensorReader:
 
     def _connect(self) -> bool:
         config = self.config
-        backoff = config.reconnect_initial_s
-        started = time.monotonic()
-        attempt = 0
+        backoff = Backoff(config.reconnect_initial_s, config.reconnect_max_s,
+                          config.max_reconnect_s)
         while not self._stop.is_set():
             try:
                 self._port = self._factory()
                 self._port.reset_input_buffer()
             except PORT_ERRORS as err:
                 self._close()
-                waited = time.monotonic() - started
-                if waited + backoff > config.max_reconnect_s:
-                    self.fatal = f'force sensor unreachable for {waited:.1f} s: {err}'
+                wait = backoff.next_wait()
+                if wait is None:
+                    self.fatal = f'force sensor unreachable for {backoff.waited_s:.1f} s: {err}'
                     self._log('fatal', self.fatal)
                     return False
-                if attempt == 0:
+                if backoff.failures == 1:
                     self._log('warn', f'force sensor port not available ({err}); retrying')
-                attempt += 1
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, config.reconnect_max_s)
+                self._stop.wait(wait)
                 continue
             self.parser.reset()
             if self._connected_once:

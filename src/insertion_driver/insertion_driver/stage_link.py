@@ -45,6 +45,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from insertion_driver import shot_protocol as shot
+from insertion_driver.backoff import Backoff
 from insertion_driver.errors import ConfigError, DriverError
 from insertion_driver.limits import (
     Clamped,
@@ -560,24 +561,22 @@ class StageWorker:
 
     def _connect(self) -> bool:
         config = self._config
-        backoff = config.reconnect_initial_s
-        started = time.monotonic()
-        attempt = 0
+        backoff = Backoff(config.reconnect_initial_s, config.reconnect_max_s,
+                          config.max_reconnect_s)
         while not self._stop.is_set():
             try:
                 status = self._link.open()
             except (StageLinkError, shot.ShotProtocolError) as err:
                 self._link.close()
-                waited = time.monotonic() - started
-                if waited + backoff > config.max_reconnect_s:
-                    self.fatal = f'stage controller unreachable for {waited:.1f} s: {err}'
+                wait = backoff.next_wait()
+                if wait is None:
+                    self.fatal = (f'stage controller unreachable for {backoff.waited_s:.1f} s: '
+                                  f'{err}')
                     self._log('fatal', self.fatal)
                     return False
-                if attempt == 0:
+                if backoff.failures == 1:
                     self._log('warn', f'stage controller not reachable ({err}); retrying')
-                attempt += 1
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, config.reconnect_max_s)
+                self._stop.wait(wait)
                 continue
             reconnected = self._positions is not None
             now = self._clock_ns()
