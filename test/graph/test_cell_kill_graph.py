@@ -18,7 +18,7 @@ pytestmark = pytest.mark.graph
 
 def test_killing_the_force_sensor_stops_motion(ros, tmp_path):
     """Mid-insertion kill -9 of the force-sensor process: the policy stops commanding within
-    its wrench timeout and the stage does not move afterwards."""
+    its wrench timeout, the stage does not move afterwards and refuses even a zero move."""
     from insertion_policy.cell import CellError
 
     cell = Cell(tmp_path)
@@ -52,6 +52,8 @@ def test_killing_the_force_sensor_stops_motion(ros, tmp_path):
         assert time.monotonic() - killed < 10.0
         with pytest.raises(CellError):
             cell.client.observation(after_ns=time.time_ns(), timeout_s=0.5)   # stream gone
+        with pytest.raises(CellError, match='refuses to move'):
+            cell.client.wait_ready(timeout_s=2.0)          # the driver refuses a zero move
     finally:
         cell.close()
 

@@ -106,15 +106,27 @@ class CellClient(Node):
         force, stamp, _ = got
         return np.concatenate([force, self.feed.pose.value[2:3]]), stamp
 
-    def wait_ready(self, timeout_s: float = 20.0) -> None:
+    def wait_ready(self, timeout_s: float = 20.0, motion: bool = True) -> None:
         """Block until the stage pose (and the wrench stream, if subscribed) are being
-        received (DDS discovery of a new node takes a few seconds)."""
+        received (DDS discovery of a new node takes a few seconds) and, with ``motion``,
+        until the stage driver executes a zero move: it refuses every move while its own
+        view of the wrench is stale, which it is until its subscription has matched the
+        force sensor (on a loaded machine, after this client's)."""
+        deadline = time.monotonic() + timeout_s
         streams = [(self.feed.pose, 'the pose')]
         if self.feed.has_wrench:
             streams.append((self.feed.wrench, 'the wrench'))
         for stream, what in streams:
-            if stream.wait_newer(-1, timeout_s) is None:
+            if stream.wait_newer(-1, max(0.0, deadline - time.monotonic())) is None:
                 raise CellError(f'{what} topic is not being received')
+        while motion:
+            sent = time.time_ns()
+            self.cmd.publish(Twist())                   # a null step, through the gate
+            if self.feed.pose.wait_newer(sent, 0.5) is not None:
+                return
+            if time.monotonic() > deadline:
+                raise CellError('the stage driver refuses to move (its view of the wrench '
+                                'is stale?); see its stats (refused_stale_wrench)')
 
     def move(self, dxyz_um, settle_s: float = 0.002, timeout_s: float = 1.0
              ) -> tuple[np.ndarray, int]:
