@@ -24,7 +24,7 @@ from skill_pool_srv.store import Store
 
 pytestmark = pytest.mark.graph
 
-WRENCH_TIMEOUT_S = 0.5   # above the shipped 0.1 s: this host pauses up to ~0.1 s idle, 0.25 s loaded
+WRENCH_TIMEOUT_S = 0.5     # the shipped 0.1 s is too tight here: this host pauses ~0.1 s idle
 J_FA = [-0.1330, -0.0101, -0.0041, 0.0631]
 
 
