@@ -119,8 +119,15 @@ def _select_through_service(pool: Path, jacobian) -> dict:
                                 env=env, capture_output=True, text=True, timeout=60)
     finally:
         node.terminate()
-        node.wait(timeout=10)
-    return {'exit_code': answer.returncode, 'output': answer.stdout.strip()}
+        try:
+            node.wait(timeout=10)
+        except subprocess.TimeoutExpired:       # once, beside a CPU hog: do not hang on it
+            print('  skill_pool_node did not exit within 10 s of SIGTERM; killed',
+                  file=sys.stderr, flush=True)
+            node.kill()
+            node.wait()
+    return {'exit_code': answer.returncode, 'output': answer.stdout.strip(),
+            'node_exit_code': node.returncode}
 
 
 def components(pool_dir: Path, episodes: int) -> dict:

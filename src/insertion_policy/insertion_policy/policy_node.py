@@ -347,7 +347,8 @@ def main(args=None) -> int:
         gc.freeze()          # start-up objects out of the collector's way (step latency)
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():           # not spin(): it can miss a SIGTERM (docs/CELL.md)
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except InvalidParameterTypeException as err:

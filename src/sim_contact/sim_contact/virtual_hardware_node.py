@@ -34,7 +34,7 @@ import sys
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -118,7 +118,10 @@ def main(args=None) -> int:
     try:
         node = VirtualHardwareNode(overrides)
         gc.freeze()          # start-up objects out of the collector's way (step latency)
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():           # not spin(): it can miss a SIGTERM (docs/CELL.md)
+            executor.spin_once(timeout_sec=0.1)
     except SimError as err:
         print(f'ERROR: {err}', file=sys.stderr)
         return 1

@@ -24,7 +24,7 @@ import sys
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from insertion_interfaces.srv import SelectSkill
@@ -157,7 +157,10 @@ def main(args=None) -> None:
     node = None
     try:
         node = SkillPoolNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():           # not spin(): it can miss a SIGTERM (docs/CELL.md)
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (PoolError, InvalidParameterTypeException, InvalidParameterValueException) as err:
