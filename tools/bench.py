@@ -14,14 +14,13 @@ rate: tools/scaling.py; plots ``results/scaling_*.png``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
-from insertion_policy.reporting import write_json
+from insertion_policy.reporting import read_json, write_json
 from sim_contact.physics import ContactParams, InitialStates, PegInHoleSim
 
 
@@ -110,12 +109,10 @@ def bench_scaling(quick: bool = False) -> dict:
     data come from results/bench.json as it stands (the ros_loop section runs first)."""
     import scaling
 
-    existing = {}
     try:
-        with open(os.path.join(RESULTS_DIR, 'bench.json'), encoding='utf-8') as stream:
-            existing = json.load(stream)
-    except (OSError, json.JSONDecodeError):
-        pass
+        existing = read_json(os.path.join(RESULTS_DIR, 'bench.json'))
+    except ValueError:
+        existing = {}           # main() has refused an unreadable one already
     return scaling.bench_scaling(quick, existing, None if quick else RESULTS_DIR)
 
 
@@ -135,14 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f'ERROR: unknown section(s) {unknown}; known: {list(SECTIONS)}', file=sys.stderr)
         return 2
-    results = {}
-    if os.path.exists(args.out):
-        try:
-            with open(args.out, encoding='utf-8') as stream:
-                results = json.load(stream)
-        except (OSError, json.JSONDecodeError) as err:
-            print(f'ERROR: cannot read {args.out}: {err}', file=sys.stderr)
-            return 1
+    try:
+        results = read_json(args.out)
+    except ValueError as err:
+        print(f'ERROR: {err}', file=sys.stderr)
+        return 1
     for name in sections:
         print(f'[{name}]')
         results[name] = SECTIONS[name](quick=args.quick)

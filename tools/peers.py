@@ -174,13 +174,12 @@ def run_sb3(seed: int, budget: int, every: int, residual: bool = False,
 
 
 def train_paper(config, budget: int, schedule) -> tuple[dict, object]:
-    """``trainer.train``'s loop (Algorithm 1, the same draws in the same order), run for
+    """``trainer.train``'s set-up and episodes (``trainer.run_episode``), run for
     ``budget`` environment steps instead of ``config.episodes`` episodes, with the
     deployed policy (expert + target actor, as ``train`` deploys it) evaluated by
     ``schedule``. Returns (curve, agent)."""
     import torch
 
-    from insertion_policy import reward
     from insertion_policy.calibration import calibrate
     from insertion_policy.ddpg import DDPG
     from insertion_policy.demonstrator import demonstrate_in_sim
@@ -188,7 +187,7 @@ def train_paper(config, budget: int, schedule) -> tuple[dict, object]:
     from insertion_policy.exploration import Exploration
     from insertion_policy.networks import actor_arrays, default_obs_scale
     from insertion_policy.skill import ACTION_HIGH, ACTION_LOW, NumpyActor
-    from insertion_policy.trainer import _sample_start
+    from insertion_policy.trainer import run_episode
     from sim_contact.physics import ContactParams, PegInHoleSim
 
     if config.method != 'ours' or config.jacobian is not None:
@@ -216,39 +215,18 @@ def train_paper(config, budget: int, schedule) -> tuple[dict, object]:
 
     curve = {'episode_reward': [], 'episode_steps': []}
     env_steps = 0
+
+    def after_step() -> None:
+        nonlocal env_steps
+        env_steps += 1
+        if schedule is not None and schedule.due(env_steps):
+            schedule.record(env_steps, len(curve['episode_reward']), deployed)
+
     while env_steps < budget:
-        obs = sim.reset(_sample_start(rng, params, config, probe))[0]
-        radial_before = float(np.hypot(obs[0], obs[1]))
-        rewards = []
-        while True:
-            a_e = expert(obs[None])[0]
-            a = a_e + agent.act(obs)                                             # eq. 6
-            a_c = np.clip(a + rng.normal(0.0, exploration.sigma, 3), ACTION_LOW, ACTION_HIGH)
-            out = sim.step(a_c[None])                                            # eq. 15
-            next_obs = np.concatenate([out.force_mN[0], out.depth_um])
-            radial_after = float(out.radial_force_mN[0])
-            r = float(reward.step_reward(radial_after, a_c[2] * params.max_dz_um, radial_before,
-                                         params.force_limit_mN, params.max_dz_um))
-            rewards.append(r)
-            env_steps += 1
-            terminal = bool(out.success[0] or out.failure[0])
-            if not terminal or (out.failure[0] and config.ddpg.store_failures):
-                agent.buffer.add(obs, a_c - a_e, r, next_obs, terminal)
-            if schedule is not None and schedule.due(env_steps):
-                schedule.record(env_steps, len(curve['episode_reward']), deployed)
-            ended = terminal or bool(out.truncated[0])
-            if ended or env_steps >= budget:
-                break
-            agent.update()
-            if exploration.uses_step_rule:
-                r_e = float(reward.expert_reward_estimate(a_e[2] * params.max_dz_um,
-                                                          radial_before, params.force_limit_mN,
-                                                          params.max_dz_um))
-                exploration.after_step(r, r_e)                                   # eq. 17
-            obs, radial_before = next_obs, radial_after
-        if ended:                                     # not an episode cut by the budget
-            agent.end_episode()
-            exploration.after_episode(float(np.mean(rewards)))                   # eq. 16
+        rewards, outcome = run_episode(sim, probe, rng, params, config, agent, expert,
+                                       exploration, step_limit=budget - env_steps,
+                                       after_step=after_step)
+        if outcome != 'cut':                          # not an episode cut by the budget
             curve['episode_reward'].append(float(np.mean(rewards)))
             curve['episode_steps'].append(len(rewards))
     return curve, agent

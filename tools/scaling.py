@@ -22,7 +22,6 @@ ROS loop data, ``scaling_ros_loop.png``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -220,18 +219,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--results', default=os.path.join(ROOT, 'results', 'bench.json'),
                         help='results file to read ROS loop data from')
     args = parser.parse_args(argv)
-    existing = {}
-    if os.path.exists(args.results):
-        try:
-            with open(args.results, encoding='utf-8') as stream:
-                existing = json.load(stream)
-        except (OSError, json.JSONDecodeError) as err:
-            print(f'ERROR: cannot read {args.results}: {err}', file=sys.stderr)
-            return 1
+    from insertion_policy.reporting import read_json, write_json
+
+    try:
+        existing = read_json(args.results)
+    except ValueError as err:
+        print(f'ERROR: {err}', file=sys.stderr)
+        return 1
     section = bench_scaling(args.quick, existing, args.figures)
     if args.out:
-        from insertion_policy.reporting import write_json
-
         write_json(args.out, section)
         print(f'wrote {args.out}')
     return 0

@@ -247,34 +247,38 @@ def demonstration_from_bag(path: str | os.PathLike, *, wrench_topic: str = WRENC
         and topics[command_topic].count > 0
     wanted = [wrench_topic, pose_topic] + ([command_topic] if use_commands else [])
     store = _typestore()
-    messages = list(reader.messages(wanted))
-    # Send times are used when every one was taken on the recorder's clock: at most
-    # SEND_LAG_LIMIT_NS before its receipt and never after it (beyond jitter).
-    lags = [m.log_time_ns - m.publish_time_ns for m in messages]
-    send_clock = bool(lags) and min(lags) > -_CLOCK_SLACK_NS and max(lags) < SEND_LAG_LIMIT_NS
+    # Each record keeps both times (log, publish); which one is used is decided after the
+    # pass, so the bag is read once and no message is held.
     wrenches, poses, commands = [], [], []
-    for message in messages:
-        t = message.publish_time_ns if send_clock else message.log_time_ns
+    lag_min, lag_max = 0, 0
+    for message in reader.messages(wanted):
+        times = (message.log_time_ns, message.publish_time_ns)
+        lag = times[0] - times[1]
+        lag_min, lag_max = min(lag_min, lag), max(lag_max, lag)
         if message.topic == command_topic:
-            commands.append(t)
+            commands.append(times)
             continue
         try:
             msg = store.deserialize_cdr(message.data, message.type)
         except Exception as err:    # noqa: BLE001 - any decoding failure is a corrupt message
-            raise BagError(f'{path}: a {message.topic} message at {t} does not decode: '
-                           f'{err}') from None
+            raise BagError(f'{path}: a {message.topic} message at {times[0]} does not '
+                           f'decode: {err}') from None
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if message.topic == wrench_topic:
             f = msg.wrench.force
-            wrenches.append((t, f.x, f.y, f.z, stamp))
+            wrenches.append((*times, f.x, f.y, f.z, stamp))
         else:
             p = msg.pose.position
-            poses.append((t, p.x, p.y, p.z, stamp))
+            poses.append((*times, p.x, p.y, p.z, stamp))
+    # Send times are used when every one was taken on the recorder's clock: at most
+    # SEND_LAG_LIMIT_NS before its receipt and never after it (beyond jitter).
+    send_clock = lag_min > -_CLOCK_SLACK_NS and lag_max < SEND_LAG_LIMIT_NS
+    column = 1 if send_clock else 0
     if len(poses) < 2:
         raise BagError(f'{path}: {len(poses)} {pose_topic} message(s); a demonstration needs '
                        'the pose before and after each move')
-    w = np.array(wrenches, dtype=object).reshape(-1, 5)
-    p = np.array(poses, dtype=object).reshape(-1, 5)
+    w = np.array(wrenches, dtype=object).reshape(-1, 6)[:, [column, 2, 3, 4, 5]]
+    p = np.array(poses, dtype=object).reshape(-1, 6)[:, [column, 2, 3, 4, 5]]
     # Header stamps are used only when they share the recorder's clock (a bag of the cell):
     # wrenches stamped within a second of their receipt, no pose stamped in the future (an
     # idle re-publication repeats the stamp of its move, so poses may be much older).
@@ -284,7 +288,8 @@ def demonstration_from_bag(path: str | os.PathLike, *, wrench_topic: str = WRENC
                    and np.all(pose_lag > -1_000_000_000))
     demo = align(w[:, 0].astype(np.int64), w[:, 1:4].astype(float), p[:, 0].astype(np.int64),
                  p[:, 1:4].astype(float),
-                 np.array(commands, dtype=np.int64) if use_commands else None,
+                 np.array([c[column] for c in commands], dtype=np.int64) if use_commands
+                 else None,
                  wrench_stamp=w[:, 4].astype(np.int64) if stamped else None,
                  pose_stamp=p[:, 4].astype(np.int64) if stamped else None)
     demo = dataclasses.replace(demo, clock='send' if send_clock else 'receive')

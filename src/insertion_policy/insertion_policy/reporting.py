@@ -21,6 +21,21 @@ def format_table(columns: dict[str, dict], keys=metrics.METRIC_KEYS) -> str:
     return '\n'.join(lines)
 
 
+def read_json(path: str) -> dict:
+    """A results file as ``write_json`` wrote it; {} when there is none yet.
+
+    Raises:
+        ValueError: the file exists but cannot be read or is not JSON (the message names it).
+    """
+    if not os.path.exists(path):
+        return {}
+    try:
+        with open(path, encoding='utf-8') as stream:
+            return json.load(stream)
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f'cannot read {path}: {err}') from None
+
+
 def write_json(path: str, data) -> None:
     """Write JSON atomically (a crash never leaves half a file)."""
     directory = os.path.dirname(os.path.abspath(path))

@@ -120,6 +120,53 @@ def _sample_start(rng: np.random.Generator, params: ContactParams, config: Train
     return state
 
 
+def run_episode(sim: PegInHoleSim, probe: PegInHoleSim, rng: np.random.Generator,
+                params: ContactParams, config: TrainConfig, agent: DDPG,
+                expert: Expert | None, exploration: Exploration, *,
+                step_limit: int | None = None, after_step=None) -> tuple[list[float], str]:
+    """One training episode of Algorithm 1 from a random start: act (eq. 6), explore and
+    step (eq. 15), reward (eq. 12-14), store, update, adapt the exploration (eq. 16-17).
+
+    ``after_step()`` is called after each transition is stored (before the update).
+    ``step_limit`` cuts the episode after that many steps (a budget ran out): the outcome is
+    then ``'cut'`` and the end-of-episode updates are not made. Returns (step rewards,
+    outcome: 'success', 'force_limit', 'max_steps' or 'cut').
+    """
+    obs = sim.reset(_sample_start(rng, params, config, probe))[0]
+    radial_before = float(np.hypot(obs[0], obs[1]))
+    rewards = []
+    while True:
+        a_e = expert(obs[None])[0] if expert is not None else np.zeros(3)
+        a = a_e + agent.act(obs)                                                 # eq. 6
+        a_c = np.clip(a + rng.normal(0.0, exploration.sigma, 3), ACTION_LOW, ACTION_HIGH)
+        out = sim.step(a_c[None])                                                # eq. 15
+        next_obs = np.concatenate([out.force_mN[0], out.depth_um])
+        radial_after = float(out.radial_force_mN[0])
+        r = float(reward.step_reward(radial_after, a_c[2] * params.max_dz_um, radial_before,
+                                     params.force_limit_mN, params.max_dz_um))
+        rewards.append(r)
+        terminal = bool(out.success[0] or out.failure[0])
+        if not terminal or (out.failure[0] and config.ddpg.store_failures):
+            agent.buffer.add(obs, a_c - a_e, r, next_obs, terminal)
+        if after_step is not None:
+            after_step()
+        if terminal or out.truncated[0]:
+            outcome = ('success' if out.success[0] else
+                       'force_limit' if out.failure[0] else 'max_steps')
+            break
+        if step_limit is not None and len(rewards) >= step_limit:
+            return rewards, 'cut'
+        agent.update()
+        if exploration.uses_step_rule:
+            r_e = float(reward.expert_reward_estimate(a_e[2] * params.max_dz_um, radial_before,
+                                                      params.force_limit_mN, params.max_dz_um))
+            exploration.after_step(r, r_e)                                       # eq. 17
+        obs, radial_before = next_obs, radial_after
+    agent.end_episode()
+    exploration.after_episode(float(np.mean(rewards)))                           # eq. 16
+    return rewards, outcome
+
+
 def train(config: TrainConfig, progress: bool = True, evaluate_skill: bool = True
           ) -> TrainResult:
     """Run self-learning; returns the skill (with its curve and test-set metrics)."""
@@ -159,38 +206,10 @@ def train(config: TrainConfig, progress: bool = True, evaluate_skill: bool = Tru
     bar = Progress(config.episodes, f'train {config.method}/{config.strategy} s{config.seed}',
                    enabled=progress)
     for episode in range(config.episodes):
-        obs = sim.reset(_sample_start(rng, params, config, probe))[0]
-        radial_before = float(np.hypot(obs[0], obs[1]))
-        rewards = []
         curve['sigma'].append(exploration.sigma)
-        outcome = 'max_steps'
-        while True:
-            a_e = expert(obs[None])[0] if expert is not None else np.zeros(3)
-            a = a_e + agent.act(obs)                                             # eq. 6
-            a_c = np.clip(a + rng.normal(0.0, exploration.sigma, 3), ACTION_LOW, ACTION_HIGH)
-            out = sim.step(a_c[None])                                            # eq. 15
-            next_obs = np.concatenate([out.force_mN[0], out.depth_um])
-            radial_after = float(out.radial_force_mN[0])
-            r = float(reward.step_reward(radial_after, a_c[2] * params.max_dz_um, radial_before,
-                                         params.force_limit_mN, params.max_dz_um))
-            rewards.append(r)
-            terminal = bool(out.success[0] or out.failure[0])
-            if not terminal or (out.failure[0] and config.ddpg.store_failures):
-                agent.buffer.add(obs, a_c - a_e, r, next_obs, terminal)
-            if terminal or out.truncated[0]:
-                outcome = ('success' if out.success[0] else
-                           'force_limit' if out.failure[0] else 'max_steps')
-                break
-            agent.update()
-            if exploration.uses_step_rule:
-                r_e = float(reward.expert_reward_estimate(a_e[2] * params.max_dz_um,
-                                                          radial_before, params.force_limit_mN,
-                                                          params.max_dz_um))
-                exploration.after_step(r, r_e)                                   # eq. 17
-            obs, radial_before = next_obs, radial_after
+        rewards, outcome = run_episode(sim, probe, rng, params, config, agent, expert,
+                                       exploration)
         mean_reward = float(np.mean(rewards))
-        agent.end_episode()
-        exploration.after_episode(mean_reward)                                   # eq. 16
         curve['episode_reward'].append(mean_reward)
         curve['episode_steps'].append(len(rewards))
         curve['outcome'].append(outcome)
