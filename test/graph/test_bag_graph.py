@@ -159,12 +159,12 @@ def test_recording_at_1khz_is_complete(children, tmp_path):
     assert all(m[2].header.frame_id == 'ft_sensor' for m in theirs)
 
 
-def test_a_recorder_that_fell_behind_keeps_what_it_received_before_the_stop(children,
-                                                                          tmp_path):
+def test_a_recorder_that_fell_behind_keeps_what_was_sent_before_the_stop(children, tmp_path):
     """The recorder is frozen (SIGSTOP) for 0.4 s of a 1 kHz stream and stopped (SIGINT) the
-    moment it resumes, with the backlog still queued: the drain writes the backlog, so the
-    bag runs up to the stop without a hole (a loaded CI machine once lost the last 140 ms of
-    a demonstration's forces this way, and its J_F fit with them)."""
+    moment it resumes, with the backlog not even received yet (its DDS threads were frozen
+    too): the drain writes what was sent before the stop, so the bag runs up to the stop
+    without a hole (a loaded CI machine once lost the last 140 ms of a demonstration's forces
+    this way, and its J_F fit with them)."""
     bag = tmp_path / 'behind'
     recorder = children.start(bag_cli('record', '-o', bag, '--topics', '/ft_sensor/wrench'))
     wait_for_line(recorder, 'bag record: recording', 20)

@@ -12,9 +12,11 @@ Thin node over :class:`insertion_policy.bagio.Recording`:
   recorder starved of CPU catches up on the 1 kHz force stream in a few executor turns
   instead of one turn per message;
 - stops on Ctrl-C (SIGINT), SIGTERM or after ``--duration``. It then drains: it keeps taking
-  until nothing received before the stop has come in for ``DRAIN_QUIET_S`` (at most
-  ``DRAIN_LIMIT_S``), so the bag holds every message received before the stop even when the
-  recorder was behind; messages received after the stop are left out. The bag is closed,
+  until nothing sent before the stop has come in for ``DRAIN_QUIET_S`` (at most
+  ``DRAIN_LIMIT_S``), so the bag holds every message sent before the stop even when the
+  recorder was behind; messages sent after the stop are left out. "Sent" is the
+  middleware's source timestamp (the receive time when there is none): a recorder whose
+  process was stalled receives its backlog only after it resumes. The bag is closed,
   metadata.yaml written, and per-topic counts, sequence gaps and queue overflows are
   reported.
 
@@ -116,7 +118,7 @@ class BagRecorderNode(Node):
         self._warned: set[str] = set()
         self._stop_ns: int | None = None        # set by begin_drain()
         self.last_taken = time.monotonic()      # when a message to record was last taken
-        self.after_stop = 0                     # messages received after the stop, left out
+        self.after_stop = 0                     # messages sent after the stop, left out
         self.create_timer(poll_period_s, self.poll_graph)
         self.poll_graph()
 
@@ -125,7 +127,7 @@ class BagRecorderNode(Node):
         return list(self._recorded)
 
     def begin_drain(self, stop_ns: int) -> None:
-        """From now on record only messages received up to ``stop_ns`` (system clock)."""
+        """From now on record only messages sent up to ``stop_ns`` (system clock)."""
         self._stop_ns = stop_ns
         self.last_taken = time.monotonic()
 
@@ -176,14 +178,14 @@ class BagRecorderNode(Node):
 
     def _keep(self, topic: str, data: bytes, info: dict) -> None:
         received = info.get('received_timestamp') or time.time_ns()
-        if self._stop_ns is not None and received > self._stop_ns:
+        sent = info.get('source_timestamp') or None
+        if self._stop_ns is not None and (sent or received) > self._stop_ns:
             self.after_stop += 1
             return
         sequence = info.get('publication_sequence_number')
         if sequence is not None and sequence >= _SEQUENCE_UNSUPPORTED:
             sequence = None
-        self._recording.submit(topic, data, received, info.get('source_timestamp') or None,
-                               sequence)
+        self._recording.submit(topic, data, received, sent, sequence)
         self.last_taken = time.monotonic()
 
     def _warn_once(self, topic: str, text: str) -> None:
@@ -206,7 +208,7 @@ def format_report(path, stats: dict[str, bagio.TopicStats], wanted: Sequence[str
     lost = sum(s.overflow + (s.gaps if s.gap_tracking else 0) for s in stats.values())
     lines.append(f'  dropped: {lost}' if lost else '  dropped: none detected')
     if after_stop:
-        lines.append(f'  {after_stop} messages received after the stop, not recorded')
+        lines.append(f'  {after_stop} messages sent after the stop, not recorded')
     return '\n'.join(lines)
 
 
